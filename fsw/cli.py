@@ -1,0 +1,188 @@
+"""`fsw`: run scenarios and deployments, check files, replay and report telemetry, run campaigns.
+
+Exit codes: 0 done, 1 the run finished but failed its mission or checks, 2 bad input (file, option,
+parameter), 3 an internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from fsw import deployment as deployment_mod
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+
+DEPLOYMENTS_DIR = Path(__file__).parent / "deployments"
+
+
+class UsageError(Exception):
+    """Bad input from the user: reported in one line, exit code 2."""
+
+
+def _lazy(module: str, attr: str) -> Any:
+    """Import a command implementation only when it is used (keeps `fsw --help` fast)."""
+    return getattr(importlib.import_module(module), attr)
+
+
+def _parse_set(values: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """`--set comp.param=value` options -> {comp: {param: value}} (value parsed as TOML/JSON if it can)."""
+    overrides: dict[str, dict[str, Any]] = {}
+    for item in values:
+        key, sep, raw = item.partition("=")
+        comp, dot, param = key.partition(".")
+        if not sep or not dot or not comp or not param:
+            raise UsageError(f"--set {item!r}: expected COMPONENT.PARAM=VALUE")
+        try:
+            value: Any = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        overrides.setdefault(comp, {})[param] = value
+    return overrides
+
+
+def resolve_deployment(name: str) -> Path:
+    """A deployment given as a path or as the name of a shipped one (`toy`, `sil`)."""
+    p = Path(name)
+    if p.exists():
+        return p
+    shipped = DEPLOYMENTS_DIR / f"{name}.toml"
+    if shipped.exists():
+        return shipped
+    known = ", ".join(sorted(f.stem for f in DEPLOYMENTS_DIR.glob("*.toml")))
+    raise UsageError(f"no deployment {name!r} (a file, or one of: {known})")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    runner: Callable[[argparse.Namespace], int] = _lazy("fsw.run_command", "run")
+    return runner(args)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    path = Path(args.file)
+    if not path.exists():
+        raise UsageError(f"{path}: no such file")
+    text = path.read_bytes()
+    if b"[scenario]" in text or b"[world]" in text:
+        check_scenario: Callable[[Path], str] = _lazy("hil_sim.scenario", "check_file")
+        print(check_scenario(path))
+        return EXIT_OK
+    dep = deployment_mod.load(path)
+    n_conn = sum(len(t) for p in dep.plans for t in p.inputs.values())
+    print(f"{path}: deployment {dep.spec.name!r} OK: {len(dep.plans)} components in "
+          f"{len(dep.groups)} rate groups, {n_conn} connections")
+    return EXIT_OK
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    list_scenarios: Callable[[], list[tuple[str, str]]] = _lazy("hil_sim.scenario", "list_scenarios")
+    rows = list_scenarios()
+    width = max((len(n) for n, _ in rows), default=4)
+    for name, description in rows:
+        print(f"{name:<{width}}  {description}")
+    return EXIT_OK
+
+
+def _delegate(module: str) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        impl: Callable[[argparse.Namespace], int] = _lazy(module, "main")
+        return impl(args)
+
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fsw", description="Rover flight software: simulate, check, replay, report.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser("run", help="run a scenario (simulator + flight software) or a deployment",
+                         description="Run a scenario or a deployment; writes DIR/telemetry.mcap and DIR/summary.json.")
+    run.add_argument("--scenario", default=None, help="scenario name (see `fsw scenarios`) or TOML file "
+                                                       "(default: 'default')")
+    run.add_argument("--deployment", default=None, help="deployment name or TOML file (runs it without a scenario)")
+    run.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    run.add_argument("--out", default=None, help="output directory (default: runs/<scenario>-<seed>)")
+    run.add_argument("--duration", type=float, default=None, help="override the time limit (simulated seconds)")
+    run.add_argument("--realtime", action="store_true", help="real-time clock instead of lock-step simulated time")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE",
+                     help="override a component parameter (repeatable)")
+    run.add_argument("--foxglove", action="store_true", help="serve a live Foxglove WebSocket on 127.0.0.1")
+    run.add_argument("--foxglove-port", type=int, default=8765, help="port of the live Foxglove server")
+    run.set_defaults(func=cmd_run)
+
+    check = sub.add_parser("check", help="validate a scenario or deployment file without running it")
+    check.add_argument("file")
+    check.set_defaults(func=cmd_check)
+
+    scen = sub.add_parser("scenarios", help="list the shipped scenarios")
+    scen.set_defaults(func=cmd_scenarios)
+
+    replay = sub.add_parser("replay", help="republish a recorded MCAP on the bus (rate, ranges, topics, loop)")
+    replay.add_argument("file")
+    replay.add_argument("--rate", type=float, default=1.0, help="playback rate (0 = as fast as possible)")
+    replay.add_argument("--start", default=None, help="start: offset in seconds, or log time in ns")
+    replay.add_argument("--end", default=None, help="end: offset in seconds, or log time in ns")
+    replay.add_argument("--topics", default=None, help="regex of topics to play")
+    replay.add_argument("--exclude", default=None, help="regex of topics not to play")
+    replay.add_argument("--loop", action="store_true", help="play again from the start when done")
+    replay.add_argument("--backend", default="inprocess", help="bus to publish on (inprocess or zenoh)")
+    replay.add_argument("--interactive", action="store_true", help="space pauses, s steps, q quits")
+    replay.add_argument("--resim", action="store_true",
+                        help="re-simulate: feed recorded sensor inputs through the flight software and compare")
+    replay.add_argument("--no-progress", action="store_true")
+    replay.set_defaults(func=_delegate("fsw.replay"))
+
+    report = sub.add_parser("report", help="summary, plots, HTML page and CSV from a recorded MCAP")
+    report.add_argument("file")
+    report.add_argument("--out", required=True)
+    report.add_argument("--csv", action="append", default=[], metavar="TOPIC", help="export a topic as CSV")
+    report.set_defaults(func=_delegate("fsw.report"))
+
+    campaign = sub.add_parser("campaign", help="fault-injection campaign: fault kinds x seeds, in parallel")
+    campaign.add_argument("--faults", default="all", help="comma-separated fault kinds, or 'all'")
+    campaign.add_argument("--seeds", type=int, default=5)
+    campaign.add_argument("--out", required=True)
+    campaign.add_argument("--scenario", default="default")
+    campaign.add_argument("--workers", type=int, default=2)
+    campaign.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask cluster")
+    campaign.add_argument("--nominal", type=int, default=0, help="also run N fault-free runs")
+    campaign.add_argument("--duration", type=float, default=None)
+    campaign.add_argument("--no-progress", action="store_true")
+    campaign.set_defaults(func=_delegate("fdir.campaign"))
+
+    node = sub.add_parser("node", help="run one part of a split deployment in this process")
+    node.add_argument("--deployment", required=True)
+    node.add_argument("--part", required=True)
+    node.add_argument("--scenario", default=None)
+    node.add_argument("--seed", type=int, default=None)
+    node.add_argument("--out", default=None)
+    node.add_argument("--duration", type=float, default=None)
+    node.set_defaults(func=_delegate("fsw.node"))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except (UsageError, deployment_mod.DeploymentError, FileNotFoundError) as exc:
+        print(f"fsw {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ValueError as exc:
+        print(f"fsw {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ModuleNotFoundError as exc:
+        print(f"fsw {args.command}: not available in this installation: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,180 @@
+"""Typed messages: msgspec Structs with a header, numpy payloads, a binary codec and JSON schemas.
+
+In-process, a message object (and the numpy arrays inside it) is handed to every subscriber as is:
+nothing is copied, and arrays are made read-only on publish so no subscriber can change another's view.
+Across processes, `encode`/`decode` use MessagePack with numpy arrays as an extension type (raw bytes,
+decoded without copying). Telemetry uses JSON with a JSON schema derived from the type.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any, ClassVar, TypeVar
+
+import msgspec
+import numpy as np
+
+_NDARRAY_EXT = 1
+_HEADER_LEN = struct.Struct("<H")
+
+
+class Header(msgspec.Struct, frozen=True, kw_only=True):
+    """Stamped by the framework on publish: per-source sequence number, sim/real time, source name."""
+
+    seq: int = 0
+    stamp_ns: int = 0
+    source: str = ""
+
+
+class Message(msgspec.Struct, frozen=True, kw_only=True):
+    """Base of every bus message. Subclasses add typed fields; `header` is filled in on publish.
+
+    `foxglove_schema` names a Foxglove well-known schema when the JSON shape of the message matches it,
+    so Foxglove panels understand the channel without this project's code.
+    """
+
+    foxglove_schema: ClassVar[str | None] = None
+    header: Header = msgspec.field(default_factory=Header)
+
+
+M = TypeVar("M", bound=Message)
+
+
+class MessageDecodeError(ValueError):
+    """Raised when bytes cannot be decoded as the expected message type."""
+
+    def __init__(self, type_name: str, reason: str, where: str = "") -> None:
+        place = f" on {where}" if where else ""
+        super().__init__(f"cannot decode {type_name}{place}: {reason}")
+        self.type_name = type_name
+        self.reason = reason
+        self.where = where
+
+
+def with_header(msg: M, header: Header) -> M:
+    """A shallow copy of `msg` carrying `header` (payload arrays are shared, not copied)."""
+    return msgspec.structs.replace(msg, header=header)
+
+
+def freeze_arrays(msg: Message) -> None:
+    """Mark the numpy arrays of a message read-only, so shared in-process payloads stay intact."""
+    for name in msg.__struct_fields__:
+        value = getattr(msg, name)
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+
+
+def _ndarray_to_ext(arr: np.ndarray) -> msgspec.msgpack.Ext:
+    arr = np.ascontiguousarray(arr)
+    meta = msgspec.msgpack.encode((arr.dtype.str, arr.shape))
+    return msgspec.msgpack.Ext(_NDARRAY_EXT, _HEADER_LEN.pack(len(meta)) + meta + arr.tobytes())
+
+
+def _ext_to_ndarray(code: int, data: memoryview) -> Any:
+    if code != _NDARRAY_EXT:
+        raise ValueError(f"unknown extension type {code}")
+    (meta_len,) = _HEADER_LEN.unpack_from(data, 0)
+    dtype_str, shape = msgspec.msgpack.decode(data[2 : 2 + meta_len])
+    dtype = np.dtype(dtype_str)
+    if dtype.hasobject:
+        raise ValueError("object arrays are not allowed")
+    count = int(np.prod(shape)) if shape else 1
+    body = data[2 + meta_len :]
+    if len(body) != count * dtype.itemsize:
+        raise ValueError(f"array payload has {len(body)} bytes, shape {shape} of {dtype} needs "
+                         f"{count * dtype.itemsize}")
+    return np.frombuffer(body, dtype=dtype, count=count).reshape(shape)
+
+
+def _enc_hook(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return _ndarray_to_ext(obj)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise NotImplementedError(f"cannot encode {type(obj).__name__}")
+
+
+def _dec_hook(typ: type, obj: Any) -> Any:
+    if typ is np.ndarray:
+        if isinstance(obj, np.ndarray):
+            return obj
+        if isinstance(obj, list):
+            return np.asarray(obj)
+        raise ValueError(f"expected an array, got {type(obj).__name__}")
+    raise NotImplementedError(f"cannot decode {typ}")
+
+
+def _json_enc_hook(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise NotImplementedError(f"cannot encode {type(obj).__name__} as JSON")
+
+
+_msgpack_encoder = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
+_json_encoder = msgspec.json.Encoder(enc_hook=_json_enc_hook)
+_msgpack_decoders: dict[type, msgspec.msgpack.Decoder[Any]] = {}
+_json_decoders: dict[type, msgspec.json.Decoder[Any]] = {}
+
+
+def encode(msg: Message) -> bytes:
+    """Binary encoding for crossing process boundaries (MessagePack, arrays as raw bytes)."""
+    return _msgpack_encoder.encode(msg)
+
+
+def decode(data: bytes | memoryview, typ: type[M], where: str = "") -> M:
+    """Decode bytes from `encode`; malformed input raises MessageDecodeError, never anything else."""
+    decoder = _msgpack_decoders.get(typ)
+    if decoder is None:
+        decoder = msgspec.msgpack.Decoder(typ, ext_hook=_ext_to_ndarray, dec_hook=_dec_hook)
+        _msgpack_decoders[typ] = decoder
+    try:
+        result: M = decoder.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError, struct.error) as exc:
+        raise MessageDecodeError(typ.__name__, str(exc), where) from exc
+    return result
+
+
+def encode_json(msg: Any) -> bytes:
+    """JSON encoding for telemetry (arrays as nested lists)."""
+    return _json_encoder.encode(msg)
+
+
+def decode_json(data: bytes | str, typ: type[M], where: str = "") -> M:
+    """Decode JSON telemetry back into a typed message."""
+    decoder = _json_decoders.get(typ)
+    if decoder is None:
+        decoder = msgspec.json.Decoder(typ, dec_hook=_dec_hook)
+        _json_decoders[typ] = decoder
+    try:
+        result: M = decoder.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc:
+        raise MessageDecodeError(typ.__name__, str(exc), where) from exc
+    return result
+
+
+def _schema_hook(typ: type) -> dict[str, Any]:
+    if typ is np.ndarray:
+        return {"type": "array", "description": "numpy array as nested lists"}
+    raise NotImplementedError(f"no JSON schema for {typ}")
+
+
+def json_schema(typ: type) -> dict[str, Any]:
+    """JSON schema of a message type, self-contained, for MCAP channels."""
+    schema = msgspec.json.schema(typ, schema_hook=_schema_hook)
+    ref = schema.get("$ref")
+    if ref:
+        name = ref.rsplit("/", 1)[-1]
+        defs = schema.get("$defs", {})
+        root = dict(defs[name])
+        others = {k: v for k, v in defs.items() if k != name}
+        if others:
+            root["$defs"] = others
+        return root
+    return schema
+
+
+def type_name(typ: type) -> str:
+    """Stable, qualified name of a message type (used as schema name and across processes)."""
+    return f"{typ.__module__}.{typ.__qualname__}"

@@ -1,0 +1,52 @@
+"""Components found by name, imported only when a deployment uses them (as python-can's interfaces).
+
+Only the composition root (deployment loader, CLI) resolves names; the names are plain strings here,
+so this module imports no component, simulator or FDIR code. Third-party components register through
+the `rover_fsw.components` entry point group, or a deployment names them as `module:Class`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import entry_points
+
+from fsw.component import Component
+
+BUILTIN_COMPONENTS: dict[str, str] = {
+    "example.counter": "fsw.examples:Counter",
+    "example.integrator": "fsw.examples:Integrator",
+    "example.threshold": "fsw.examples:ThresholdMonitor",
+    "example.image_source": "fsw.examples:ImageSource",
+}
+
+
+class UnknownComponentType(ValueError):
+    """The deployment names a component type nobody registered."""
+
+
+def known_types() -> dict[str, str]:
+    """Every registered component type name -> `module:Class`."""
+    found = dict(BUILTIN_COMPONENTS)
+    for ep in entry_points(group="rover_fsw.components"):
+        found.setdefault(ep.name, ep.value)
+    return found
+
+
+def register(type_name: str, target: str) -> None:
+    """Register a component type at run time (tests, plugins)."""
+    BUILTIN_COMPONENTS[type_name] = target
+
+
+def resolve(type_name: str) -> type[Component]:
+    """The component class registered as `type_name` (or given directly as `module:Class`)."""
+    target = known_types().get(type_name) or (type_name if ":" in type_name else None)
+    if target is None:
+        raise UnknownComponentType(f"unknown component type {type_name!r} (known: {', '.join(sorted(known_types()))})")
+    module_name, _, attr = target.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise UnknownComponentType(f"component type {type_name!r} -> {target}: {exc}") from exc
+    if not (isinstance(cls, type) and issubclass(cls, Component)):
+        raise UnknownComponentType(f"component type {type_name!r} -> {target} is not a Component")
+    return cls

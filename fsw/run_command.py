@@ -1,0 +1,86 @@
+"""`fsw run`: assemble a deployment (with a scenario's simulator when given), run it, write outputs."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from pathlib import Path
+from typing import Any
+
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from fsw import deployment as deployment_mod
+from fsw.cli import EXIT_OK, UsageError, _parse_set, resolve_deployment
+from fsw.runtime import System, write_summary
+
+
+def _scenario_setup(name: str, seed: int | None) -> Any:
+    """The simulator decides what a scenario means; imported by name to keep layers apart."""
+    module = importlib.import_module("hil_sim.scenario")
+    return module.prepare_run(name, seed)
+
+
+def run(args: argparse.Namespace) -> int:
+    overrides = _parse_set(args.set)
+    if args.deployment and args.scenario:
+        raise UsageError("give --scenario or --deployment, not both")
+    if args.deployment:
+        dep = deployment_mod.load(resolve_deployment(args.deployment), overrides=overrides)
+        label = dep.spec.name
+        seed = dep.spec.seed if args.seed is None else args.seed
+        duration = args.duration if args.duration is not None else dep.spec.duration_s
+    else:
+        prepared = _scenario_setup(args.scenario or "default", args.seed)
+        for comp, values in overrides.items():
+            prepared.overrides.setdefault(comp, {}).update(values)
+        dep = deployment_mod.load(prepared.deployment_path, overrides=prepared.overrides)
+        label = prepared.name
+        seed = prepared.seed
+        duration = args.duration if args.duration is not None else prepared.time_limit_s
+    out = Path(args.out) if args.out else Path("runs") / f"{label}-{seed}"
+    system = System(dep, seed=seed, out_dir=out, realtime=args.realtime, label=label)
+    live = None
+    if args.foxglove:
+        live = importlib.import_module("fsw.foxglove_live").LiveServer(port=args.foxglove_port)
+        system.bus.tap(live.record)
+        print(f"Foxglove: connect to ws://127.0.0.1:{live.port}")
+    try:
+        summary = _run_with_progress(system, duration, show=not args.no_progress)
+    finally:
+        system.close()
+        if live is not None:
+            live.close()
+    summary_path = write_summary(summary, out)
+    mcap_path = out / "telemetry.mcap"
+    print(f"telemetry: {mcap_path}")
+    print(f"summary:   {summary_path}")
+    print(_one_line(summary))
+    return EXIT_OK
+
+
+def _run_with_progress(system: System, duration: float, *, show: bool) -> dict[str, Any]:
+    if not show:
+        return system.run(duration)
+    ticks_per_update = max(1, round(system.scheduler.base_rate_hz / 4))
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/"
+                  "{task.total:.0f} s sim"), TimeRemainingColumn(), transient=True) as progress:
+        task = progress.add_task(system.label, total=duration)
+
+        def on_tick(tick: int) -> None:
+            if tick % ticks_per_update == 0:
+                progress.update(task, completed=tick / system.scheduler.base_rate_hz)
+
+        return system.run(duration, on_tick=on_tick)
+
+
+def _one_line(s: dict[str, Any]) -> str:
+    parts = [f"sim {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall (x{s['realtime_factor']})"]
+    if s.get("distance_m"):
+        parts.append(f"distance {s['distance_m']:.1f} m")
+    if s.get("position_error_pct") is not None:
+        parts.append(f"position error {s['final_position_error_m']:.2f} m ({s['position_error_pct']:.2f}%)")
+    if s.get("outcome"):
+        parts.append(f"outcome {s['outcome']}")
+    parts.append(f"collisions {s['collisions']}, stops {len(s['stops'])}, deadline misses {s['deadline_misses']}")
+    parts.append(f"messages {s['messages_logged']}/{s['messages_published']} logged")
+    return "; ".join(parts)
