@@ -126,6 +126,8 @@ class Component:
     """Base class of every component (flight software and simulated hardware alike)."""
 
     rate_group: ClassVar[str] = ""
+    hardware: ClassVar[bool] = False
+    """True for (simulated) hardware: re-simulation replays its recorded outputs instead of running it."""
     params_type: ClassVar[type[Params]] = NoParams
 
     def __init__(self, name: str, params: Params) -> None:

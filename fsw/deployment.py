@@ -118,6 +118,8 @@ class Deployment:
     spec: DeploymentFile
     groups: list[RateGroupSpec]
     plans: list[ComponentPlan]
+    text: str = ""
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def plan(self, name: str) -> ComponentPlan:
         for p in self.plans:
@@ -155,7 +157,9 @@ def loads(text: bytes | str, *, source: str = "<deployment>",
         raise DeploymentError(f"{source}: {exc}") from exc
     except msgspec.DecodeError as exc:
         raise DeploymentError(f"{source}: not valid TOML: {exc}") from exc
-    return validate(spec, source=source, overrides=overrides)
+    dep = validate(spec, source=source, overrides=overrides)
+    dep.text = text.decode() if isinstance(text, bytes) else text
+    return dep
 
 
 def validate(spec: DeploymentFile, *, source: str,
@@ -204,7 +208,7 @@ def validate(spec: DeploymentFile, *, source: str,
                 raise DeploymentError(f"{source}: component {plan.entry.name!r}: required input {in_name!r} "
                                       f"({in_port.msg_type.__name__}) is not connected")
     _validate_parts(spec, plans, source)
-    return Deployment(source, spec, groups, list(plans.values()))
+    return Deployment(source, spec, groups, list(plans.values()), overrides=dict(overrides or {}))
 
 
 def _validate_groups(spec: DeploymentFile, source: str) -> list[RateGroupSpec]:

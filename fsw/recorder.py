@@ -80,7 +80,7 @@ class McapRecorder:
         channel = self._channels.get(key)
         try:
             if channel is None:
-                channel = self._register(topic, type(msg))
+                channel = self._register(topic, type(msg), msg.header.source)
             channel_id, encoder = channel
             data = encoder(msg)
         except Exception as exc:
@@ -97,7 +97,7 @@ class McapRecorder:
                 self._writer.flush()
                 self._last_flush = now
 
-    def _register(self, topic: str, typ: type) -> tuple[int, Encoder]:
+    def _register(self, topic: str, typ: type, source: str = "") -> tuple[int, Encoder]:
         if not issubclass(typ, Message):
             raise TypeError(f"{typ.__name__} is not a Message")
         schema_id = self._schemas.get(typ)
@@ -114,7 +114,7 @@ class McapRecorder:
                 schema_id = self._writer.register_schema(name, "jsonschema", schema)
             encoder, message_encoding = encode_json, "json"
         self._schemas[typ] = schema_id
-        metadata = {"fsw_type": type_name(typ),
+        metadata = {"fsw_type": type_name(typ), "source": source,
                     "nondeterministic": "true" if getattr(typ, "nondeterministic", False) else "false"}
         channel_id = self._writer.register_channel(topic, message_encoding, schema_id, metadata)
         self._channels[(topic, typ)] = (channel_id, encoder)

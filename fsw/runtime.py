@@ -44,7 +44,9 @@ class System:
                                          chunk_size=r.chunk_size, flush_interval_s=r.flush_interval_s,
                                          exclude=r.exclude,
                                          metadata={"deployment": spec.name, "seed": str(self.seed),
-                                                   "label": self.label})
+                                                   "label": self.label, "deployment_toml": deployment.text,
+                                                   "overrides": json.dumps(deployment.overrides),
+                                                   "realtime": str(realtime).lower()})
             self.bus.tap(self.recorder.record)
         chosen = set(components) if components is not None else None
         for plan in deployment.plans:

@@ -1,0 +1,232 @@
+"""`fsw replay`: republish recorded telemetry on a bus, with `ros2 bag play`-style controls, and
+re-simulation (recorded sensor inputs through the flight software, outputs compared topic by topic)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from fsw.messages import Message
+from fsw.msgs.core import ClockTick
+from fsw.telemetry_file import TelemetryFile, TelemetryFileError
+
+CLOCK_TOPIC = "/clock"
+
+
+class ReplayClock(Protocol):
+    def now(self) -> float: ...
+
+    def sleep_until(self, t: float) -> None: ...
+
+
+class WallClock:
+    """Monotonic wall time; sleeps, then spins the last half millisecond for sub-ms punctuality."""
+
+    def now(self) -> float:
+        return time.perf_counter()
+
+    def sleep_until(self, t: float) -> None:
+        remaining = t - time.perf_counter()
+        if remaining > 0.0015:
+            time.sleep(remaining - 0.001)
+        while time.perf_counter() < t:
+            pass
+
+
+def parse_time(value: str | None, first_ns: int) -> int | None:
+    """`12.5` = offset in seconds from the first message; `1234ns` = absolute log time."""
+    if value is None:
+        return None
+    text = value.strip()
+    try:
+        if text.endswith("ns"):
+            return int(text[:-2])
+        return first_ns + round(float(text) * 1e9)
+    except ValueError as exc:
+        raise ValueError(f"time {value!r}: expected seconds (offset) or an integer followed by 'ns'") from exc
+
+
+@dataclass
+class ReplayStats:
+    messages: int = 0
+    loops: int = 0
+    lateness_s: list[float] = field(default_factory=list)
+    wall_s: float = 0.0
+    span_s: float = 0.0
+
+    def p99_lateness_ms(self) -> float:
+        if not self.lateness_s:
+            return 0.0
+        ordered = sorted(abs(x) for x in self.lateness_s)
+        return 1e3 * ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
+
+
+class Replayer:
+    """Plays messages in log-time order at `rate` (0 = as fast as possible), optionally looping."""
+
+    def __init__(self, tf: TelemetryFile, publish: Callable[[str, Message], None], *, rate: float = 1.0,
+                 start: str | None = None, end: str | None = None, topics: str | None = None,
+                 exclude: str | None = None, loop: bool = False, clock: ReplayClock | None = None,
+                 publish_clock: bool = True) -> None:
+        if rate < 0:
+            raise ValueError(f"--rate must be >= 0, got {rate}")
+        self.tf = tf
+        self.publish = publish
+        self.rate = rate
+        self.loop = loop
+        self.clock = clock or WallClock()
+        self.publish_clock = publish_clock
+        self.include = re.compile(topics) if topics else None
+        self.exclude = re.compile(exclude) if exclude else None
+        first = next(iter(tf.iter_raw()), None)
+        self.first_ns = first[2].log_time if first else 0
+        self.start_ns = parse_time(start, self.first_ns)
+        self.end_ns = parse_time(end, self.first_ns)
+        self._resume = threading.Event()
+        self._resume.set()
+        self._step = threading.Event()
+        self._stop = False
+        self.stats = ReplayStats()
+
+    def pause(self) -> None:
+        self._resume.clear()
+
+    def resume(self) -> None:
+        self._resume.set()
+
+    def toggle(self) -> None:
+        if self._resume.is_set():
+            self.pause()
+        else:
+            self.resume()
+
+    def step_once(self) -> None:
+        """While paused: publish the next message."""
+        self._step.set()
+
+    def stop(self) -> None:
+        self._stop = True
+        self._resume.set()
+
+    @property
+    def paused(self) -> bool:
+        return not self._resume.is_set()
+
+    def _selected(self, topic: str) -> bool:
+        if self.include is not None and not self.include.search(topic):
+            return False
+        return not (self.exclude is not None and self.exclude.search(topic))
+
+    def run(self) -> ReplayStats:
+        wall_start = self.clock.now()
+        while not self._stop:
+            self._play_once()
+            self.stats.loops += 1
+            if not self.loop:
+                break
+        self.stats.wall_s = self.clock.now() - wall_start
+        return self.stats
+
+    def _play_once(self) -> None:
+        origin_ns: int | None = None
+        origin_wall = self.clock.now()
+        last_clock_ns = -1
+        for topic, log_time, msg in self.tf.iter_messages(start_ns=self.start_ns, end_ns=self.end_ns):
+            if self._stop:
+                return
+            if not self._selected(topic):
+                continue
+            if origin_ns is None:
+                origin_ns = log_time
+            if self.paused:
+                paused_at = self.clock.now()
+                while self.paused and not self._stop and not self._step.is_set():
+                    self._resume.wait(0.05)
+                self._step.clear()
+                origin_wall += self.clock.now() - paused_at
+            target = origin_wall + (log_time - origin_ns) * 1e-9 / self.rate if self.rate > 0 else None
+            if target is not None:
+                self.clock.sleep_until(target)
+            if self.publish_clock and log_time != last_clock_ns:
+                self.publish(CLOCK_TOPIC, ClockTick(tick=self.stats.messages, time_ns=log_time))
+                last_clock_ns = log_time
+            self.publish(topic, msg)
+            if target is not None:
+                self.stats.lateness_s.append(self.clock.now() - target)
+            self.stats.messages += 1
+            self.stats.span_s = (log_time - origin_ns) * 1e-9
+
+
+def _keyboard(replayer: Replayer) -> threading.Thread | None:
+    """Space pauses/resumes, s steps, q quits (only when stdin is a terminal)."""
+    if not sys.stdin.isatty():
+        return None
+    import termios
+    import tty
+
+    def loop() -> None:
+        fd = sys.stdin.fileno()
+        saved = termios.tcgetattr(fd)
+        try:
+            tty.setcbreak(fd)
+            while not replayer._stop:
+                key = sys.stdin.read(1)
+                if key == " ":
+                    replayer.toggle()
+                    print("[paused]" if replayer.paused else "[playing]", file=sys.stderr)
+                elif key == "s":
+                    replayer.step_once()
+                elif key == "q":
+                    replayer.stop()
+        finally:
+            termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    return thread
+
+
+def main(args: argparse.Namespace) -> int:
+    from bus import create_bus
+
+    tf = TelemetryFile(args.file)
+    if args.resim:
+        from fsw.resim import print_report, resimulate
+
+        report = resimulate(tf)
+        print_report(report)
+        return 0 if report.identical else 1
+    bus = create_bus(args.backend)
+    counts: dict[str, int] = {}
+
+    def publish(topic: str, msg: Any) -> None:
+        counts[topic] = counts.get(topic, 0) + 1
+        bus.publish(topic, msg)
+
+    replayer = Replayer(tf, publish, rate=args.rate, start=args.start, end=args.end, topics=args.topics,
+                        exclude=args.exclude, loop=args.loop)
+    if args.interactive:
+        _keyboard(replayer)
+    try:
+        stats = replayer.run()
+    except KeyboardInterrupt:
+        stats = replayer.stats
+    finally:
+        bus.close()
+    speed = stats.span_s / stats.wall_s if stats.wall_s > 0 else float("inf")
+    print(f"replayed {stats.messages} messages on {len(counts) - (1 if '/clock' in counts else 0)} topics, "
+          f"{stats.span_s:.1f} s of log in {stats.wall_s:.2f} s (x{speed:.1f})"
+          + (f", lateness p99 {stats.p99_lateness_ms():.3f} ms" if args.rate > 0 else ""))
+    if tf.stats.recovered:
+        print(f"file was damaged: recovered {tf.stats.messages} messages up to the last complete chunk"
+              + (f" ({tf.stats.stopped_reason})" if tf.stats.stopped_reason else ""))
+    return 0
+
+
+__all__ = ["Replayer", "TelemetryFileError", "WallClock", "main", "parse_time"]

@@ -1,0 +1,133 @@
+"""Replay controls (fake clock: no sleeping), re-simulation A == resim(A), damaged and corrupt files."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from fsw.cli import main
+from fsw.msgs.core import ClockTick
+from fsw.replay import Replayer
+from fsw.resim import resimulate
+from fsw.telemetry_file import TelemetryFile, TelemetryFileError
+
+
+class FakeClock:
+    """Time advances only when the replayer waits."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+        self.waits: list[float] = []
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t: float) -> None:
+        self.waits.append(t)
+        self.t = max(self.t, t)
+
+
+@pytest.fixture(scope="module")
+def toy_mcap(tmp_path_factory):
+    out = tmp_path_factory.mktemp("toy")
+    assert main(["run", "--deployment", "toy", "--seed", "3", "--out", str(out), "--no-progress"]) == 0
+    return out / "telemetry.mcap"
+
+
+def play(path, **kw):
+    seen: list = []
+    clock = FakeClock()
+    r = Replayer(TelemetryFile(path), lambda t, m: seen.append((t, m)), clock=clock, **kw)
+    return r, r.run(), seen, clock
+
+
+def test_replay_keeps_log_order_and_timing_at_rate(toy_mcap):
+    _, stats, seen, clock = play(toy_mcap, rate=2.0, topics="^/counter/count$", publish_clock=False)
+    assert stats.messages == 500 and all(t == "/counter/count" for t, _ in seen)
+    stamps = [m.header.stamp_ns for _, m in seen]
+    assert stamps == sorted(stamps)
+    assert clock.waits[-1] - clock.waits[0] == pytest.approx(4.99 / 2.0)
+    assert stats.p99_lateness_ms() == 0.0
+
+
+def test_replay_start_end_exclude_and_clock(toy_mcap):
+    _, _stats, seen, _ = play(toy_mcap, rate=0.0, start="1.0", end="2.0", exclude="^/(tlm|camera|fsw)/")
+    topics = {t for t, _ in seen}
+    assert "/clock" in topics and not any(t.startswith(("/tlm", "/camera", "/fsw")) for t in topics)
+    data = [m for t, m in seen if t != "/clock"]
+    assert min(m.header.stamp_ns for m in data) >= 1_000_000_000
+    assert max(m.header.stamp_ns for m in data) < 2_000_000_000
+    clocks = [m for t, m in seen if isinstance(m, ClockTick)]
+    assert [c.time_ns for c in clocks] == sorted(c.time_ns for c in clocks)
+    order = [(m.header.stamp_ns if not isinstance(m, ClockTick) else m.time_ns) for _, m in seen]
+    assert order == sorted(order)
+
+
+def test_replay_loop_and_pause_step(toy_mcap):
+    _r, stats, _seen, _ = play(toy_mcap, rate=0.0, topics="^/integrator/total$", loop=False, publish_clock=False)
+    assert stats.messages == 50
+    seen2: list = []
+    looping = Replayer(TelemetryFile(toy_mcap), lambda t, m: (seen2.append(m), len(seen2) == 120 and looping.stop()),
+                       rate=0.0, topics="^/integrator/total$", loop=True, clock=FakeClock(), publish_clock=False)
+    looping.run()
+    assert len(seen2) == 120 and looping.stats.loops == 3
+    stepped: list = []
+    paused = Replayer(TelemetryFile(toy_mcap), lambda t, m: stepped.append(m), rate=0.0,
+                      topics="^/integrator/total$", clock=FakeClock(), publish_clock=False)
+    paused.pause()
+    paused.step_once()
+    import threading
+
+    th = threading.Thread(target=paused.run)
+    th.start()
+    th.join(timeout=0.5)
+    assert len(stepped) == 1 and th.is_alive()
+    paused.resume()
+    th.join(timeout=10)
+    assert len(stepped) == 50
+
+
+def test_resimulation_reproduces_every_output_and_reports_divergence(toy_mcap):
+    tf = TelemetryFile(toy_mcap)
+    same = resimulate(tf, hardware=["counter", "camera"])
+    assert same.identical and same.compared["/integrator/total"] == 50 and same.compared["/tlm/monitor"] == 50
+    changed = resimulate(TelemetryFile(toy_mcap), hardware=["counter", "camera"],
+                         overrides={"monitor": {"limit": 1.0}})
+    assert not changed.identical
+    d = changed.first_divergence
+    assert d is not None and d.topic == "/tlm/monitor" and '"over":true' in d.resimulated
+
+
+def test_truncated_file_is_recovered_up_to_last_chunk(tmp_path):
+    from fsw.cli import DEPLOYMENTS_DIR
+
+    small_chunks = tmp_path / "toy_small_chunks.toml"
+    small_chunks.write_text((DEPLOYMENTS_DIR / "toy.toml").read_text() + "\n[recorder]\nchunk_size = 16384\n")
+    assert main(["run", "--deployment", str(small_chunks), "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    data = (tmp_path / "run" / "telemetry.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    tf = TelemetryFile(cut)
+    assert not tf.seekable
+    msgs = list(tf.iter_messages())
+    assert 0 < len(msgs) < 1220 and tf.stats.recovered
+    assert main(["replay", str(cut), "--rate", "0"]) == 0
+
+
+def test_corrupt_file_gives_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"this is not telemetry at all")
+    with pytest.raises(TelemetryFileError, match="not an MCAP file"):
+        TelemetryFile(bad)
+    assert main(["replay", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "not an MCAP file" in err and "Traceback" not in err
+
+
+def test_copy_of_file_replays_identically(toy_mcap, tmp_path):
+    copy = tmp_path / "copy.mcap"
+    shutil.copy(toy_mcap, copy)
+    a = [(t, m) for t, _, m in TelemetryFile(toy_mcap).iter_messages()]
+    b = [(t, m) for t, _, m in TelemetryFile(copy).iter_messages()]
+    assert a == b
