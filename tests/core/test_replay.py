@@ -128,6 +128,8 @@ def test_corrupt_file_gives_a_clear_error(tmp_path, capsys):
 def test_copy_of_file_replays_identically(toy_mcap, tmp_path):
     copy = tmp_path / "copy.mcap"
     shutil.copy(toy_mcap, copy)
-    a = [(t, m) for t, _, m in TelemetryFile(toy_mcap).iter_messages()]
-    b = [(t, m) for t, _, m in TelemetryFile(copy).iter_messages()]
-    assert a == b
+    from fsw.resim import _bytes
+
+    a = [(t, _bytes(m)) for t, _, m in TelemetryFile(toy_mcap).iter_messages()]
+    b = [(t, _bytes(m)) for t, _, m in TelemetryFile(copy).iter_messages()]
+    assert a == b and len(a) == 1220
