@@ -13,6 +13,7 @@ import json
 import re
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -33,6 +34,28 @@ def _encode_image(msg: Image) -> bytes:
     return fgm.RawImage(timestamp=fgm.Timestamp(sec=msg.timestamp.sec, nsec=msg.timestamp.nsec),
                         frame_id=msg.frame_id or msg.camera, width=msg.width, height=msg.height,
                         encoding=msg.encoding, step=step, data=data.tobytes()).encode()
+
+
+@dataclass(frozen=True)
+class ChannelLayout:
+    """How a message type is written: schema name/encoding/data, message encoding, encoder."""
+
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+    encode: Encoder
+
+
+def channel_layout(typ: type) -> ChannelLayout:
+    """Self-describing layout for a message type (shared by the MCAP recorder and the live server)."""
+    if not (isinstance(typ, type) and issubclass(typ, Message)):
+        raise TypeError(f"{getattr(typ, '__name__', typ)} is not a Message")
+    if issubclass(typ, Image):
+        fg = fgm.RawImage.get_schema()
+        return ChannelLayout(fg.name, fg.encoding, fg.data, "protobuf", _encode_image)
+    schema = json.dumps(json_schema(typ)).encode()
+    return ChannelLayout(typ.foxglove_schema or type_name(typ), "jsonschema", schema, "json", encode_json)
 
 
 class McapRecorder:
@@ -98,27 +121,16 @@ class McapRecorder:
                 self._last_flush = now
 
     def _register(self, topic: str, typ: type, source: str = "") -> tuple[int, Encoder]:
-        if not issubclass(typ, Message):
-            raise TypeError(f"{typ.__name__} is not a Message")
+        layout = channel_layout(typ)
         schema_id = self._schemas.get(typ)
-        encoder: Encoder
-        if issubclass(typ, Image):
-            fg = fgm.RawImage.get_schema()
-            if schema_id is None:
-                schema_id = self._writer.register_schema(fg.name, fg.encoding, fg.data)
-            encoder, message_encoding = _encode_image, "protobuf"
-        else:
-            if schema_id is None:
-                name = typ.foxglove_schema or type_name(typ)
-                schema = json.dumps(json_schema(typ)).encode()
-                schema_id = self._writer.register_schema(name, "jsonschema", schema)
-            encoder, message_encoding = encode_json, "json"
-        self._schemas[typ] = schema_id
+        if schema_id is None:
+            schema_id = self._writer.register_schema(layout.schema_name, layout.schema_encoding, layout.schema_data)
+            self._schemas[typ] = schema_id
         metadata = {"fsw_type": type_name(typ), "source": source,
                     "nondeterministic": "true" if getattr(typ, "nondeterministic", False) else "false"}
-        channel_id = self._writer.register_channel(topic, message_encoding, schema_id, metadata)
-        self._channels[(topic, typ)] = (channel_id, encoder)
-        return channel_id, encoder
+        channel_id = self._writer.register_channel(topic, layout.message_encoding, schema_id, metadata)
+        self._channels[(topic, typ)] = (channel_id, layout.encode)
+        return channel_id, layout.encode
 
     def flush(self) -> None:
         self._writer.flush()
