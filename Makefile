@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run test lint typecheck unit bench clean
+.PHONY: run test lint typecheck unit bench clean browser
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,7 +14,11 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/fsw run --scenario default
 
-test: lint typecheck unit
+test: lint typecheck browser unit
+
+# Debian's chromium for the report's browser test (skipped where it cannot be installed).
+browser:
+	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || echo 'chromium not installed: browser test will be skipped'
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -1,0 +1,65 @@
+"""`fsw report`: files exist and hold the right numbers; CSV export; the page in headless chromium."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from fsw.cli import main
+
+
+@pytest.fixture(scope="module")
+def report_dir(tmp_path_factory) -> tuple[Path, Path]:
+    base = tmp_path_factory.mktemp("rep")
+    assert main(["run", "--deployment", "toy", "--seed", "2", "--out", str(base / "run"), "--no-progress"]) == 0
+    assert main(["report", str(base / "run" / "telemetry.mcap"), "--out", str(base / "report"),
+                 "--csv", "/counter/count"]) == 0
+    return base / "run", base / "report"
+
+
+def test_report_files_and_numbers(report_dir):
+    run, rep = report_dir
+    for name in ("index.html", "summary.json", "trajectory.png", "position_error.png", "slip.png", "timeline.png",
+                 "timing.png", "counter_count.csv"):
+        assert (rep / name).stat().st_size > 0, name
+    summary = json.loads((rep / "summary.json").read_text())
+    recorded = json.loads((run / "summary.json").read_text())
+    assert summary["messages_in_file"] == recorded["messages_logged"]
+    assert summary["topics"]["/counter/count"] == 500 and summary["recovered"] is False
+    with (rep / "counter_count.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 500 and rows[0]["header.source"] == "counter"
+    assert float(rows[10]["log_time_s"]) == pytest.approx(0.1)
+
+
+def test_unknown_csv_topic_is_refused(report_dir, capsys):
+    run, rep = report_dir
+    assert main(["report", str(run / "telemetry.mcap"), "--out", str(rep / "x"), "--csv", "/nope"]) == 2
+    assert "no such topic" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
+def test_page_loads_in_headless_chromium_without_console_errors(report_dir):
+    from playwright.sync_api import sync_playwright
+
+    _, rep = report_dir
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=shutil.which("chromium"),
+                                    args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                                          "--disable-component-update", "--disable-sync", "--no-first-run"])
+        page = browser.new_page()
+        problems: list[str] = []
+        page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: problems.append(str(e)))
+        page.goto((rep / "index.html").as_uri())
+        page.wait_for_load_state("load")
+        sizes = page.evaluate("Array.from(document.images).map(i => [i.complete, i.naturalWidth])")
+        page.screenshot(path=str(rep / "screenshot.png"), full_page=True)
+        browser.close()
+    assert problems == []
+    assert len(sizes) == 5 and all(ok and width > 100 for ok, width in sizes)
+    assert (rep / "screenshot.png").stat().st_size > 10_000
