@@ -252,6 +252,8 @@ class Scheduler:
         end = self.tick + limit if limit is not None else None
         while (end is None or self.tick < end) and not self.stop_reason:
             self.clock.wait_until(self.tick * self.base_period_ns)
+            if self.stop_reason:
+                break
             self.run_tick()
             if on_tick is not None:
                 on_tick(self.tick)
