@@ -69,6 +69,11 @@ class RecorderEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     exclude: list[str] = []
 
 
+class SecurityEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    require_signed_commands: bool = False
+    keys_file: str = ""
+
+
 class PartEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str
     components: list[str] = []
@@ -88,6 +93,7 @@ class DeploymentFile(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     components: list[ComponentEntry] = []
     connections: list[ConnectionEntry] = []
     parts: list[PartEntry] = []
+    security: SecurityEntry = SecurityEntry()
 
 
 @dataclass

@@ -15,6 +15,7 @@ from fsw.clock import Clock, RealTimeClock, SimClock
 from fsw.deployment import Deployment
 from fsw.recorder import McapRecorder
 from fsw.scheduler import Scheduler
+from fsw.security import CommandAuthenticator, load_keys
 from fsw.summary import MissionProbe
 
 
@@ -33,6 +34,14 @@ class System:
         self.scheduler = Scheduler(self.bus, base_rate_hz=spec.scheduler.base_rate_hz, groups=deployment.groups,
                                    clock=self.clock, seed=self.seed, health_period_s=spec.scheduler.health_period_s,
                                    allow_fault_injection=spec.scheduler.allow_fault_injection)
+        sec = spec.security
+        if sec.require_signed_commands:
+            if not sec.keys_file:
+                raise ValueError(f"{deployment.source}: security.require_signed_commands needs security.keys_file")
+            keys_path = Path(sec.keys_file)
+            if not keys_path.is_absolute() and deployment.source and Path(deployment.source).exists():
+                keys_path = Path(deployment.source).parent / keys_path
+            self.scheduler.command_filter = CommandAuthenticator(load_keys(keys_path))
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.recorder: McapRecorder | None = None
         self.probe = MissionProbe()

@@ -387,6 +387,11 @@ class Scheduler:
         self.bus.publish(RESPONSE_TOPIC, CommandResponse(
             header=Header(seq=cmd.cmd_seq, stamp_ns=self.time_ns, source=FRAMEWORK),
             opcode=cmd.opcode, cmd_seq=cmd.cmd_seq, status=str(status), message=message))
+        if status is CommandStatus.UNAUTHORISED:
+            self._fsw_ctx.event(Severity.WARNING_HI, "security_command_refused",
+                                f"SECURITY: command {cmd.opcode!r} from session {cmd.session!r} refused: {message}",
+                                opcode=cmd.opcode, session=cmd.session, reason=message)
+            return
         severity = Severity.ACTIVITY_HI if status is CommandStatus.OK else Severity.WARNING_LO
         self._fsw_ctx.event(severity, f"command_{status.lower()}",
                             f"command {cmd.opcode} #{cmd.cmd_seq}: {status}" + (f" ({message})" if message else ""),
