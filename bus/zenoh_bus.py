@@ -62,7 +62,7 @@ class ZenohBus(Bus):
         self._publishers: dict[str, Any] = {}
         self._taps: list[Tap] = []
         self._tap_sub: Any = None
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._types: dict[str, type] = {}
         self.decode_errors = 0
         self.last_decode_error = ""

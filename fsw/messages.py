@@ -67,7 +67,10 @@ def freeze_arrays(msg: Message) -> None:
 def _ndarray_to_ext(arr: np.ndarray) -> msgspec.msgpack.Ext:
     arr = np.ascontiguousarray(arr)
     meta = msgspec.msgpack.encode((arr.dtype.str, arr.shape))
-    return msgspec.msgpack.Ext(_NDARRAY_EXT, _HEADER_LEN.pack(len(meta)) + meta + arr.tobytes())
+    buf = bytearray(_HEADER_LEN.pack(len(meta)))
+    buf += meta
+    buf += memoryview(arr).cast("B")
+    return msgspec.msgpack.Ext(_NDARRAY_EXT, buf)
 
 
 def _ext_to_ndarray(code: int, data: memoryview) -> Any:
