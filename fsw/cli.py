@@ -153,8 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask cluster")
     campaign.add_argument("--nominal", type=int, default=0, help="also run N fault-free runs")
     campaign.add_argument("--duration", type=float, default=None)
+    campaign.add_argument("--matrix", default=None, help="TOML file of faults to inject (default: built-in matrix)")
     campaign.add_argument("--no-progress", action="store_true")
-    campaign.set_defaults(func=_delegate("fdir.campaign"))
+    campaign.set_defaults(func=_delegate("fsw.campaign"))
 
     node = sub.add_parser("node", help="run one part of a split deployment in this process")
     node.add_argument("--deployment", required=True)

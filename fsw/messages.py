@@ -69,7 +69,7 @@ def _ndarray_to_ext(arr: np.ndarray) -> msgspec.msgpack.Ext:
     meta = msgspec.msgpack.encode((arr.dtype.str, arr.shape))
     buf = bytearray(_HEADER_LEN.pack(len(meta)))
     buf += meta
-    buf += memoryview(arr).cast("B")
+    buf += arr.reshape(-1).view(np.uint8).data
     return msgspec.msgpack.Ext(_NDARRAY_EXT, buf)
 
 

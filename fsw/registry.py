@@ -17,6 +17,7 @@ BUILTIN_COMPONENTS: dict[str, str] = {
     "example.integrator": "fsw.examples:Integrator",
     "example.threshold": "fsw.examples:ThresholdMonitor",
     "example.image_source": "fsw.examples:ImageSource",
+    "fdir.manager": "fdir.component:FdirManager",
 }
 
 

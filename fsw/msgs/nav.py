@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from fsw.messages import Message
 from fsw.msgs.foxglove import Time
 
@@ -46,3 +48,67 @@ class VisualMotion(Message, frozen=True, kw_only=True):
     n_features: int = 0
     n_inliers: int = 0
     camera: str = ""
+
+
+class FlowSummary(Message, frozen=True, kw_only=True):
+    """What one optical-flow step says (`/of/summary`, every frame): the seed's characteristic features.
+
+    `ttc_frames` is time to contact in frame intervals (inf when not approaching), `ttc_s` the same in
+    seconds; `balance` = (right - left) / (right + left) mean flow magnitude (the insects' balance
+    strategy: steer away from the side with more flow); `windows` are object windows [x, y, w, h].
+    """
+
+    timestamp: Time = Time()
+    camera: str = ""
+    frame_stamp_ns: int = 0
+    width: int
+    height: int
+    valid_fraction: float
+    mean_flow: tuple[float, float]
+    divergence: float
+    ttc_frames: float
+    ttc_s: float
+    foe: tuple[float, float] | None = None
+    left_flow: float = 0.0
+    right_flow: float = 0.0
+    balance: float = 0.0
+    windows: list[tuple[float, float, float, float]] = []
+    n_landmarks: int = 0
+
+
+class DenseFlow(Message, frozen=True, kw_only=True):
+    """The dense flow field, published only when asked (parameter): flow [H, W, 2] float32, valid [H, W]."""
+
+    timestamp: Time = Time()
+    camera: str = ""
+    flow: np.ndarray
+    valid: np.ndarray
+
+
+class HazardMap(Message, frozen=True, kw_only=True):
+    """A local rover-centred hazard map from stereo (MER GESTALT-like): per cell step (m), tilt (deg),
+    roughness (m) and a goodness 0 (impassable) .. 1 (clear); NaN where unknown.
+
+    Grid rows run along body x (forward) from `origin_x_m`, columns along body y (left) from `origin_y_m`.
+    """
+
+    timestamp: Time = Time()
+    resolution_m: float
+    origin_x_m: float
+    origin_y_m: float
+    step_m: np.ndarray
+    tilt_deg: np.ndarray
+    roughness_m: np.ndarray
+    goodness: np.ndarray
+
+
+class TargetTrack(Message, frozen=True, kw_only=True):
+    """The science target in the image (`/tracker/target`): box, state, and its estimated range/bearing."""
+
+    timestamp: Time = Time()
+    ok: bool
+    state: str
+    bbox: tuple[float, float, float, float]
+    confidence: float = 0.0
+    range_m: float = float("inf")
+    bearing_rad: float = 0.0
