@@ -18,6 +18,7 @@ BUILTIN_COMPONENTS: dict[str, str] = {
     "example.threshold": "fsw.examples:ThresholdMonitor",
     "example.image_source": "fsw.examples:ImageSource",
     "fdir.manager": "fdir.component:FdirManager",
+    "camera.monitor": "components.camera.component:CameraMonitor",
 }
 
 

@@ -1,0 +1,105 @@
+"""CameraMonitor: health of the NavCam pair, once per expected frame, for FDIR and the modes.
+
+Channels (FDIR binds them): `left_ok`, `right_ok` (frames arriving and not black), `left_frozen`,
+`right_frozen`, plus ages and grey-level statistics. A camera with no frame for `missing_factor`
+frame periods is not ok, so a dead camera is flagged before its second missing frame.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated
+
+import msgspec
+import numpy as np
+
+from components.camera.checks import FrameCheck, check_frame
+from fsw.component import Component, Input, Output, Overflow, Telemetry
+from fsw.context import StepContext
+from fsw.messages import Message
+from fsw.msgs.foxglove import Time
+from fsw.msgs.sensors import Image
+from fsw.params import Params
+
+
+class CameraStatus(Message, frozen=True, kw_only=True):
+    """`/camera/status`: per side ok / frozen, and whether stereo is usable."""
+
+    timestamp: Time = Time()
+    left_ok: bool
+    right_ok: bool
+    left_frozen: bool
+    right_frozen: bool
+    stereo_ok: bool
+
+
+class CameraMonitorParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    frame_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 2.0
+    missing_factor: Annotated[float, msgspec.Meta(ge=1.01, le=10.0)] = 1.5
+    black_mean_dn: Annotated[float, msgspec.Meta(ge=0.0, le=255.0)] = 8.0
+    black_std_dn: Annotated[float, msgspec.Meta(ge=0.0, le=128.0)] = 3.0
+
+
+class _Side:
+    def __init__(self) -> None:
+        self.previous: np.ndarray | None = None
+        self.last_ns = -1
+        self.black = False
+        self.frozen = False
+        self.mean = math.nan
+
+
+class CameraMonitor(Component):
+    """Frame health of the left and right NavCam. Rate group: ctrl."""
+
+    rate_group = "ctrl"
+    params_type = CameraMonitorParams
+    left = Input(Image, depth=4, overflow=Overflow.KEEP_ALL)
+    right = Input(Image, depth=4, overflow=Overflow.KEEP_ALL)
+    status = Output(CameraStatus, topic="/camera/status")
+    left_ok = Telemetry(bool, doc="left frames arriving and not black")
+    right_ok = Telemetry(bool, doc="right frames arriving and not black")
+    left_frozen = Telemetry(bool, doc="left frame identical to the previous one")
+    right_frozen = Telemetry(bool, doc="right frame identical to the previous one")
+    left_age_s = Telemetry(float, units="s")
+    right_age_s = Telemetry(float, units="s")
+    left_mean_dn = Telemetry(float, units="DN")
+    right_mean_dn = Telemetry(float, units="DN")
+
+    def __init__(self, name: str, params: Params) -> None:
+        super().__init__(name, params)
+        self.sides = {"left": _Side(), "right": _Side()}
+        self.next_report_ns = 0
+
+    def step(self, ctx: StepContext) -> None:
+        p = ctx.params
+        assert isinstance(p, CameraMonitorParams)
+        limits = FrameCheck(p.black_mean_dn, p.black_std_dn)
+        period_ns = round(1e9 / p.frame_rate_hz)
+        fresh = False
+        for name, port in (("left", self.left), ("right", self.right)):
+            side = self.sides[name]
+            for frame in ctx.new(port):
+                verdict = check_frame(frame.data, side.previous, limits)
+                side.previous = frame.data
+                side.last_ns = frame.header.stamp_ns
+                side.black, side.frozen, side.mean = verdict.black, verdict.frozen, verdict.mean_dn
+                fresh = True
+        if not fresh and ctx.time_ns < self.next_report_ns:
+            return
+        self.next_report_ns = ctx.time_ns + period_ns
+        missing_ns = p.missing_factor * period_ns
+        ok = {}
+        for name, side in self.sides.items():
+            age_ns = ctx.time_ns - side.last_ns if side.last_ns >= 0 else ctx.time_ns + period_ns
+            arriving = age_ns <= missing_ns
+            ok[name] = arriving and not side.black
+            ctx.tlm(getattr(self, f"{name}_ok"), ok[name])
+            ctx.tlm(getattr(self, f"{name}_frozen"), side.frozen and arriving)
+            ctx.tlm(getattr(self, f"{name}_age_s"), age_ns * 1e-9)
+            ctx.tlm(getattr(self, f"{name}_mean_dn"), side.mean)
+        frozen_l = self.sides["left"].frozen
+        frozen_r = self.sides["right"].frozen
+        ctx.emit(self.status, CameraStatus(timestamp=Time.from_ns(ctx.time_ns), left_ok=ok["left"],
+                                           right_ok=ok["right"], left_frozen=frozen_l, right_frozen=frozen_r,
+                                           stereo_ok=ok["left"] and ok["right"] and not (frozen_l or frozen_r)))
