@@ -19,6 +19,7 @@ BUILTIN_COMPONENTS: dict[str, str] = {
     "example.image_source": "fsw.examples:ImageSource",
     "fdir.manager": "fdir.component:FdirManager",
     "camera.monitor": "components.camera.component:CameraMonitor",
+    "can.gateway": "bus.can.gateway:CanGateway",
 }
 
 
