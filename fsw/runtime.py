@@ -81,6 +81,11 @@ class System:
         return summary
 
     def close(self) -> None:
+        """Release components' resources (those with a `close()`: CAN buses, files), the recorder, the bus."""
+        for runner in self.scheduler.runners.values():
+            close = getattr(runner.component, "close", None)
+            if callable(close):
+                close()
         if self.recorder is not None:
             self.recorder.close()
         self.bus.close()
