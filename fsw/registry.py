@@ -20,6 +20,8 @@ BUILTIN_COMPONENTS: dict[str, str] = {
     "fdir.manager": "fdir.component:FdirManager",
     "camera.monitor": "components.camera.component:CameraMonitor",
     "can.gateway": "bus.can.gateway:CanGateway",
+    "sim.world": "hil_sim.simulator:Simulator",
+    "open_loop": "components.open_loop.component:OpenLoopDriver",
 }
 
 
