@@ -1,6 +1,6 @@
 """Rover localisation: an error-state Kalman filter fusing IMU, wheel odometry and visual odometry.
 
-Pure filter maths (no framework component yet). Start with :class:`RoverEKF`; the simulator used by the
+Pure filter maths (and the `Localiser` framework component in `component.py`). Start with :class:`RoverEKF`; the simulator used by the
 tests and the benchmark is in :mod:`components.localisation.simulate`.
 """
 

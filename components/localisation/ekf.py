@@ -422,13 +422,14 @@ class RoverEKF:
         R_noise = _as_covariance(cov, 6, "update_visual_odometry: cov")
         record = self._sensors[SENSOR_VO]
         self._mark_received(record, t)
-        self._last_vo_time = max(self._last_vo_time, t)
         skip = self._align_time(t)
         if skip is not None:
             return self._skip(record, skip, 6)
         if self._clone_t is None or abs(self._clone_t - t_prev) > self.params.vo_frame_time_tolerance_s:
             self._clone_current_frame(t)
             return self._skip(record, REASON_NO_REFERENCE, 6)
+        # Only a measurement that reaches the gate makes the scale observable (stale ones say nothing).
+        self._last_vo_time = max(self._last_vo_time, t)
 
         R_pred, t_pred, H = visual_odometry_model(
             quat_to_matrix(self._clone_q), self._clone_p, self._R, self._p, self._R_bc, self._p_bc
