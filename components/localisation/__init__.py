@@ -1,7 +1,7 @@
 """Rover localisation: an error-state Kalman filter fusing IMU, wheel odometry and visual odometry.
 
-Pure filter maths (and the `Localiser` framework component in `component.py`). Start with :class:`RoverEKF`; the simulator used by the
-tests and the benchmark is in :mod:`components.localisation.simulate`.
+Pure filter maths, and the `Localiser` framework component in `component.py`. Start with
+:class:`RoverEKF`; the simulator used by the tests and the benchmark is in :mod:`components.localisation.simulate`.
 """
 
 from .chi2 import chi2_quantile
