@@ -294,6 +294,7 @@ def prepare_run(name_or_path: str | Path, seed: int | None) -> PreparedRun:
         "sim": {"scenario": str(s.path), "run_seed": run_seed, "time_limit_s": f.scenario.time_limit_s, **sensors},
         "open_loop": {"start": [f.start.x, f.start.y, f.start.yaw_deg], "waypoints": [list(p) for p in s.route()],
                       "speed_m_s": f.plan.speed_m_s, "turn_rate_rad_s": f.plan.turn_rate_rad_s},
+        "loc": {"start": [f.start.x, f.start.y, f.start.yaw_deg]},
     }
     return PreparedRun(s.name, run_seed, s.deployment_path, overrides, f.scenario.time_limit_s, s)
 

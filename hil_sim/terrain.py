@@ -302,6 +302,22 @@ def _ridge_grid(
                 out[i, j] += weight * ridge * ridge
 
 
+@njit(cache=True, fastmath=False, parallel=True)
+def _upsample(coarse: FloatArray, factor: int, out: FloatArray) -> None:
+    """Bilinear interpolation of a grid sampled every `factor` vertices onto the full grid."""
+    ny, nx = out.shape
+    inv = 1.0 / factor
+    for i in prange(ny):
+        ci = i // factor
+        fy = (i - ci * factor) * inv
+        for j in range(nx):
+            cj = j // factor
+            fx = (j - cj * factor) * inv
+            top = coarse[ci, cj] * (1.0 - fx) + coarse[ci, cj + 1] * fx
+            bottom = coarse[ci + 1, cj] * (1.0 - fx) + coarse[ci + 1, cj + 1] * fx
+            out[i, j] = top * (1.0 - fy) + bottom * fy
+
+
 @njit(cache=True, fastmath=False)
 def _rock_dome_height(params: FloatArray, r: int, x: float, y: float) -> tuple[float, float]:
     """Height of rock r above the ground at (x, y) and its coverage weight (1 inside, 0 outside)."""
@@ -463,11 +479,29 @@ class Terrain:
         )
         return out
 
+    def _smooth_grid(
+        self, seed_offset: int, wavelength: float, persistence: float, first: int, last: int
+    ) -> FloatArray:
+        """Like `_grid` for fields smooth at the grid scale (finest wavelength >= 2 m): evaluated on a grid
+        of at least 16 samples per finest wavelength, then bilinearly interpolated (4x to 8x faster)."""
+        finest = wavelength / 2.0 ** (last - 1)
+        factor = max(1, min(8, int(finest / (16.0 * self.resolution_m))))
+        if factor == 1:
+            return self._grid(seed_offset, wavelength, persistence, first, last)
+        coarse = np.empty(((self.ny - 1) // factor + 2, (self.nx - 1) // factor + 2), dtype=np.float32)
+        _fbm_grid(
+            coarse, self.x_min, self.y_min, self.resolution_m * factor, self._noise_seed + seed_offset,
+            wavelength, persistence, first, last, 1.0,
+        )
+        out = np.empty((self.ny, self.nx), dtype=np.float32)
+        _upsample(coarse, factor, out)
+        return out
+
     def _generate_soil(self) -> None:
         """Soil codes and smooth soil weights (used to blend albedo and roughness across patch edges)."""
         cfg = self.config
-        sand_field = self._grid(101, cfg.soil_patch_scale_m, 0.5, 0, 3)
-        bed_field = self._grid(202, cfg.soil_patch_scale_m, 0.5, 0, 3)
+        sand_field = self._smooth_grid(101, cfg.soil_patch_scale_m, 0.5, 0, 3)
+        bed_field = self._smooth_grid(202, cfg.soil_patch_scale_m, 0.5, 0, 3)
         sample = (slice(None, None, 7), slice(None, None, 7))
         sand_threshold = np.inf
         if cfg.sand_fraction > 0:
@@ -523,7 +557,7 @@ class Terrain:
         xs = self.x_min + np.arange(self.nx, dtype=np.float32) * cfg.resolution_m
         ys = self.y_min + np.arange(self.ny, dtype=np.float32) * cfg.resolution_m
         along = xs[None, :] * math.cos(direction) + ys[:, None] * math.sin(direction)
-        wobble = self._grid(505, 4.0, 0.5, 0, 2) * np.float32(2.0)
+        wobble = self._smooth_grid(505, 4.0, 0.5, 0, 2) * np.float32(2.0)
         phase = 2.0 * np.pi * (along / cfg.sand_ripple_wavelength_m + wobble)
         ripple = 0.5 * (1.0 + np.sin(phase)) ** 2 - 0.75
         return (ripple * cfg.sand_ripple_amplitude_m * self._sand_weight).astype(np.float32)

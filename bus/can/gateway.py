@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import ipaddress
 import weakref
-from collections import Counter
+from collections import Counter, deque
 from typing import Annotated, Any, Literal
 
 import can
@@ -30,6 +30,7 @@ from bus.can.frames import NODE_FSW, NODE_HARDWARE, CanDecodeError, CanEncodeErr
 from fsw.component import Component, Input, Output, Overflow, Telemetry
 from fsw.context import StepContext
 from fsw.msgs.core import Severity
+from fsw.msgs.mission import FaultStatus
 from fsw.msgs.vehicle import (
     CanFrame,
     ImuSample,
@@ -44,6 +45,9 @@ CAN_ERR_BUSOFF = 0x40
 """Bit of a SocketCAN error frame's id that says the controller went bus-off (linux/can/error.h)."""
 
 ROLE_NODES = {"fsw": (NODE_FSW, NODE_HARDWARE), "hardware": (NODE_HARDWARE, NODE_FSW)}
+
+
+WIRE_FAULTS = ("can_corruption", "can_loss")
 
 
 class CanGatewayParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -105,6 +109,12 @@ class CanGateway(Component):
     bus_ok = Telemetry(bool, doc="traffic from the peer within the timeout, sends succeed, not bus-off")
     silence_s = Telemetry(float, units="s", doc="time since the last valid frame from the peer")
     peer_state = Telemetry(str, doc="state the peer reports in its heartbeat (unknown before the first)")
+    rx_age_s = Telemetry(float, units="s", doc="time since the last valid frame from the peer (FDIR: can_silent)")
+    rejected_recent = Telemetry(int, doc="frames rejected in the last second (FDIR: corruption on the wire)")
+    stalled_wheels = Telemetry(int, doc="fsw role: wheels whose motor reports a stall in the newest status")
+    wire_faults = Telemetry(int, doc="hardware role: frames corrupted or dropped by injected CAN faults")
+    faults = Input(FaultStatus, required=False, depth=16, overflow=Overflow.KEEP_ALL,
+                   doc="hardware role: /sim/faults; can_corruption / can_loss are applied to the frames on the wire")
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
@@ -120,6 +130,9 @@ class CanGateway(Component):
         self._tx_failing = False
         self._bus_off = False
         self._peer_state = "unknown"
+        self._wire: dict[str, FaultStatus] = {}
+        self._rejections: deque[int] = deque()
+        self._stalled = 0
 
     # -- life cycle ------------------------------------------------------------------------------------
 
@@ -185,6 +198,7 @@ class CanGateway(Component):
         bus = self._bus
         if bus is None:
             raise RuntimeError(f"CAN gateway {self.name} was closed")
+        self._take_wire_faults(ctx)
         self._receive(ctx, p, bus)
         self._transmit(ctx, p, bus)
         self._supervise(ctx, p)
@@ -212,8 +226,41 @@ class CanGateway(Component):
                 return
             self._on_frame(ctx, p, frame)
 
+    def _take_wire_faults(self, ctx: StepContext) -> None:
+        for status in ctx.new(self.faults):
+            if status.kind not in WIRE_FAULTS:
+                continue
+            if status.active:
+                self._wire[status.fault_id] = status
+            else:
+                self._wire.pop(status.fault_id, None)
+
+    def _on_wire(self, ctx: StepContext, frame: can.Message, direction: str) -> can.Message | None:
+        """Apply injected wire faults to a frame: drop it, or flip one bit (the receiver's CRC sees it).
+
+        `direction` is seen from the flight software: rx = hardware to FSW, tx = FSW to hardware.
+        """
+        for status in self._wire.values():
+            if status.params.get("direction", "both") not in (direction, "both"):
+                continue
+            if ctx.rng.random() >= float(status.params.get("rate", 1.0)):
+                continue
+            self._counts["wire_faults"] += 1
+            if status.kind == "can_loss" or not frame.data:
+                return None
+            data = bytearray(frame.data)
+            data[int(ctx.rng.integers(len(data)))] ^= 1 << int(ctx.rng.integers(8))
+            frame = can.Message(arbitration_id=frame.arbitration_id, data=bytes(data),
+                                is_extended_id=frame.is_extended_id, dlc=frame.dlc)
+        return frame
+
     def _on_frame(self, ctx: StepContext, p: CanGatewayParams, frame: can.Message) -> None:
         own, peer = ROLE_NODES[p.role]
+        if p.role == "hardware" and self._wire and not frame.is_error_frame:
+            wired = self._on_wire(ctx, frame, "tx")
+            if wired is None:
+                return
+            frame = wired
         if frame.is_error_frame:
             self._on_error_frame(ctx, p, frame)
             return
@@ -250,6 +297,7 @@ class CanGateway(Component):
     def _reject(self, ctx: StepContext, exc: CanDecodeError) -> None:
         self._counts["rejected"] += 1
         self._counts[f"rejected_{exc.reason}"] += 1
+        self._rejections.append(ctx.time_ns)
         ctx.event(Severity.WARNING_LO, f"can_rejected_{exc.reason}", str(exc),
                   frame_id=exc.arbitration_id, frame=exc.frame_name, reason=str(exc.reason))
 
@@ -268,6 +316,7 @@ class CanGateway(Component):
         elif isinstance(result, ImuSample):
             ctx.emit(self.imu, result)
         elif isinstance(result, MotorStatus):
+            self._stalled = sum(1 for stalled in result.stalled if stalled)
             ctx.emit(self.motors, result)
         else:
             ctx.emit(self.locomotion_cmd, result)
@@ -304,6 +353,11 @@ class CanGateway(Component):
         return (self.imu_in, self.wheels_in, self.steering_in, self.motors_in)
 
     def _send(self, ctx: StepContext, p: CanGatewayParams, bus: can.BusABC, frame: can.Message) -> None:
+        if p.role == "hardware" and self._wire:
+            wired = self._on_wire(ctx, frame, "rx")
+            if wired is None:
+                return
+            frame = wired
         try:
             bus.send(frame, timeout=0.0)
         except can.CanError as exc:
@@ -358,6 +412,13 @@ class CanGateway(Component):
         ctx.tlm(self.bus_ok, self._is_ok())
         ctx.tlm(self.silence_s, round((ctx.time_ns - self._last_rx_ns) * 1e-9, 6))
         ctx.tlm(self.peer_state, self._peer_state)
+        ctx.tlm(self.rx_age_s, round((ctx.time_ns - self._last_rx_ns) * 1e-9, 6))
+        window_start = ctx.time_ns - 1_000_000_000
+        while self._rejections and self._rejections[0] < window_start:
+            self._rejections.popleft()
+        ctx.tlm(self.rejected_recent, len(self._rejections))
+        ctx.tlm(self.stalled_wheels, self._stalled)
+        ctx.tlm(self.wire_faults, c["wire_faults"])
 
     def _log(self, ctx: StepContext, p: CanGatewayParams, port: Output[CanFrame], frame: can.Message,
              direction: str) -> None:

@@ -10,6 +10,15 @@ cell maxima: a node the ray segment passes entirely above is skipped in one step
 descends; after leaving a node it climbs to the largest ancestor it has not yet tested. In a level-0
 cell the ray is intersected with the cell's bilinear patch exactly: along the ray the patch height is
 quadratic in t, so the hit is the smallest root of a quadratic within the cell — no stepping error.
+
+Coherence: before single rays, each 16x16 pixel tile walks the same quadtree as one cone (against a
+3x3-dilated max mipmap, which bounds every ray of the cone), then its halves, quarters, ... down to
+2x2, each starting where its parent stopped; single rays start from their 2x2 cone's result. All of
+this only skips space that provably holds no hit, so depth stays exact.
+
+Shading: per sun direction, a lit-ground map (albedo x Lambert sun x cast shadow + sky ambient, per
+vertex; shadows from a line sweep towards the sun) is precomputed and mipmapped; a pixel reads it and
+the fine detail texture at the level of its footprint, so texture is sharp near and never aliases far.
 """
 
 from __future__ import annotations
@@ -205,7 +214,10 @@ def _sky(dx: float, dy: float, dz: float, shade: FloatArray) -> float:
     elevation = max(dz / norm, 0.0)
     base = shade[SHADE_SKY_HORIZON] + (shade[SHADE_SKY_ZENITH] - shade[SHADE_SKY_HORIZON]) * math.sqrt(elevation)
     cos_sun = (dx * shade[SHADE_SUN_X] + dy * shade[SHADE_SUN_Y] + dz * shade[SHADE_SUN_Z]) / norm
-    glow = shade[SHADE_SKY_GLOW] * max(cos_sun, 0.0) ** 8
+    towards_sun = max(cos_sun, 0.0)
+    towards_sun *= towards_sun
+    towards_sun *= towards_sun
+    glow = shade[SHADE_SKY_GLOW] * towards_sun * towards_sun
     return base + glow
 
 
@@ -232,7 +244,8 @@ def _shade_hit(
     norms = (dhdx * dhdx + dhdy * dhdy + 1.0) * (dx * dx + dy * dy + dz * dz)
     cos_view2 = (dz - dhdx * dx - dhdy * dy) ** 2 / norms
     # log2 of the footprint on the surface: footprint / sqrt(cos(view angle)), cos clamped at 0.05.
-    log_footprint = math.log2(max(footprint_m, 1e-12)) - 0.25 * math.log2(max(cos_view2, 0.0025))
+    squared = max(footprint_m, 1e-6) ** 2
+    log_footprint = 0.25 * math.log2(squared * squared / max(cos_view2, 0.0025))
     lit = _trilinear(rflat, roff, rw, rh, gx, gy, log_footprint - shade[SHADE_LOG2_RES], False)
     x = x0 + gx * res
     y = y0 + gy * res
