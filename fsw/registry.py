@@ -22,6 +22,9 @@ BUILTIN_COMPONENTS: dict[str, str] = {
     "can.gateway": "bus.can.gateway:CanGateway",
     "sim.world": "hil_sim.simulator:Simulator",
     "open_loop": "components.open_loop.component:OpenLoopDriver",
+    "loc": "components.localisation.component:Localiser",
+    "optical_flow": "components.optical_flow.component:OpticalFlow",
+    "vo": "components.visual_odometry.component:VisualOdometry",
 }
 
 
