@@ -25,6 +25,7 @@ BUILTIN_COMPONENTS: dict[str, str] = {
     "loc": "components.localisation.component:Localiser",
     "optical_flow": "components.optical_flow.component:OpticalFlow",
     "vo": "components.visual_odometry.component:VisualOdometry",
+    "tracker": "components.tracker.component:TargetTracking",
 }
 
 
