@@ -1,8 +1,10 @@
 """CameraMonitor: health of the NavCam pair, once per expected frame, for FDIR and the modes.
 
 Channels (FDIR binds them): `left_ok`, `right_ok` (frames arriving and not black), `left_frozen`,
-`right_frozen`, plus ages and grey-level statistics. A camera with no frame for `missing_factor`
-frame periods is not ok, so a dead camera is flagged before its second missing frame.
+`right_frozen`, plus ages and grey-level statistics. They are reported with every frame and, when
+frames stop, just after each frame that should have come (`missing_factor` periods after the last
+one, then every period): a dead camera reads not-ok once per missed frame, so FDIR's persistence of
+two samples detects it at the second missed frame.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ class CameraStatus(Message, frozen=True, kw_only=True):
 
 class CameraMonitorParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     frame_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 2.0
-    missing_factor: Annotated[float, msgspec.Meta(ge=1.01, le=10.0)] = 1.5
+    missing_factor: Annotated[float, msgspec.Meta(ge=1.01, le=10.0)] = 1.15
     black_mean_dn: Annotated[float, msgspec.Meta(ge=0.0, le=255.0)] = 8.0
     black_std_dn: Annotated[float, msgspec.Meta(ge=0.0, le=128.0)] = 3.0
 
@@ -85,10 +87,13 @@ class CameraMonitor(Component):
                 side.last_ns = frame.header.stamp_ns
                 side.black, side.frozen, side.mean = verdict.black, verdict.frozen, verdict.mean_dn
                 fresh = True
-        if not fresh and ctx.time_ns < self.next_report_ns:
-            return
-        self.next_report_ns = ctx.time_ns + period_ns
         missing_ns = p.missing_factor * period_ns
+        if fresh:
+            self.next_report_ns = ctx.time_ns + round(missing_ns)
+        elif ctx.time_ns >= self.next_report_ns:
+            self.next_report_ns += period_ns
+        else:
+            return
         ok = {}
         for name, side in self.sides.items():
             age_ns = ctx.time_ns - side.last_ns if side.last_ns >= 0 else ctx.time_ns + period_ns
