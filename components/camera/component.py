@@ -3,8 +3,9 @@
 Channels (FDIR binds them): `left_ok`, `right_ok` (frames arriving and not black), `left_frozen`,
 `right_frozen`, plus ages and grey-level statistics. They are reported with every frame and, when
 frames stop, just after each frame that should have come (`missing_factor` periods after the last
-one, then every period): a dead camera reads not-ok once per missed frame, so FDIR's persistence of
-two samples detects it at the second missed frame.
+one, then every period). A side is also missing when the other side delivered a newer frame than it
+(a stereo pair's frames come together). A dead camera thus reads not-ok once per missed frame, and
+FDIR's persistence of two samples detects it at the second missed frame.
 """
 
 from __future__ import annotations
@@ -95,9 +96,11 @@ class CameraMonitor(Component):
         else:
             return
         ok = {}
+        newest_ns = max(side.last_ns for side in self.sides.values())
         for name, side in self.sides.items():
             age_ns = ctx.time_ns - side.last_ns if side.last_ns >= 0 else ctx.time_ns + period_ns
-            arriving = age_ns <= missing_ns
+            partner_ahead = newest_ns - side.last_ns > period_ns // 2
+            arriving = age_ns <= missing_ns and not partner_ahead
             ok[name] = arriving and not side.black
             ctx.tlm(getattr(self, f"{name}_ok"), ok[name])
             ctx.tlm(getattr(self, f"{name}_frozen"), side.frozen and arriving)
