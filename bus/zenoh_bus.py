@@ -51,7 +51,7 @@ class ZenohBus(Bus):
 
     def __init__(self, *, rover_id: str = "rover0", mode: str = "peer", listen: list[str] | None = None,
                  connect: list[str] | None = None, multicast_scouting: bool = False, lease_ms: int = 1000,
-                 shm: bool = True, node: str = "") -> None:
+                 shm: bool = True, node: str = "", announce_now: bool = True) -> None:
         super().__init__()
         self.rover_id = rover_id
         self.prefix = f"rover/{rover_id}"
@@ -64,11 +64,14 @@ class ZenohBus(Bus):
         self._tap_sub: Any = None
         self._lock = threading.RLock()
         self._types: dict[str, type] = {}
+        self.node = node
+        self.sent_by_topic: dict[str, int] = {}
+        self.received_from: dict[tuple[str, str], int] = {}
         self.decode_errors = 0
         self.last_decode_error = ""
         self.received_remote = 0
         self._token: Any = None
-        if node:
+        if node and announce_now:
             self.announce(node)
 
     def announce(self, node: str) -> None:
@@ -100,12 +103,13 @@ class ZenohBus(Bus):
             publisher = self.session.declare_publisher(self.key(topic),
                                                        congestion_control=zenoh.CongestionControl.BLOCK)
             self._publishers[topic] = publisher
-        publisher.put(encode(msg), attachment=type_name(type(msg)))
+        self.sent_by_topic[topic] = self.sent_by_topic.get(topic, 0) + 1
+        publisher.put(encode(msg), attachment=f"{type_name(type(msg))}|{self.node}")
 
     def _decode(self, sample: zenoh.Sample) -> tuple[str, Any] | None:
         topic = str(sample.key_expr)[len(self.prefix):]
         try:
-            name = sample.attachment.to_string() if sample.attachment is not None else ""
+            name = sample.attachment.to_string().partition("|")[0] if sample.attachment is not None else ""
             cls = self._types.get(name)
             if cls is None:
                 cls = message_type(name)
@@ -124,6 +128,9 @@ class ZenohBus(Bus):
             self.received_remote += 1
             for sub in list(subs):
                 sub.push(decoded[1])
+            sender = sample.attachment.to_string().partition("|")[2] if sample.attachment is not None else ""
+            key = (sender, decoded[0])
+            self.received_from[key] = self.received_from.get(key, 0) + 1
 
         return handle
 
@@ -138,6 +145,11 @@ class ZenohBus(Bus):
             self._zsubs[topic] = self.session.declare_subscriber(self.key(topic), self._remote_handler(subs),
                                                                  allowed_origin=zenoh.Locality.REMOTE)
         return sub
+
+    def delivered(self, sender: str, sent_by_topic: dict[str, int]) -> bool:
+        """Has every message `sender` says it published, on the topics this bus subscribes to, arrived?"""
+        return all(self.received_from.get((sender, topic), 0) >= count
+                   for topic, count in sent_by_topic.items() if topic in self._zsubs)
 
     def tap(self, callback: Tap) -> None:
         with self._lock:

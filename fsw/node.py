@@ -46,7 +46,7 @@ def make_bus(dep: Deployment, part: str) -> ZenohBus:
     leader = next((p.name for p in dep.spec.parts if p.clock_leader), "")
     listen = [endpoint] if part == leader else ["tcp/127.0.0.1:0"]
     connect = [] if part == leader else [endpoint]
-    return ZenohBus(listen=listen, connect=connect, **opts)
+    return ZenohBus(listen=listen, connect=connect, node=part, announce_now=False, **opts)
 
 
 class PeerWatch:

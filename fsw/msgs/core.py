@@ -126,6 +126,7 @@ class ClockTick(Message, frozen=True, kw_only=True):
 
     tick: int
     time_ns: int
+    sent: dict[str, int] = {}
 
 
 class ComponentFault(Message, frozen=True, kw_only=True):
