@@ -104,7 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Run a scenario or a deployment; writes DIR/telemetry.mcap and DIR/summary.json.")
     run.add_argument("--scenario", default=None, help="scenario name (see `fsw scenarios`) or TOML file "
                                                        "(default: 'default')")
-    run.add_argument("--deployment", default=None, help="deployment name or TOML file (runs it without a scenario)")
+    run.add_argument("--deployment", default=None,
+                     help="deployment name or TOML file: alone, runs it without a simulator; with --scenario, "
+                          "runs the scenario on this deployment instead of the scenario's own")
     run.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     run.add_argument("--out", default=None, help="output directory (default: runs/<scenario>-<seed>)")
     run.add_argument("--duration", type=float, default=None, help="override the time limit (simulated seconds)")

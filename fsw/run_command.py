@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 from pathlib import Path
 from typing import Any
@@ -10,7 +11,7 @@ from typing import Any
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fsw import deployment as deployment_mod
-from fsw.cli import EXIT_OK, UsageError, _parse_set, resolve_deployment
+from fsw.cli import EXIT_OK, _parse_set, resolve_deployment
 from fsw.runtime import System, write_summary
 
 
@@ -22,15 +23,15 @@ def _scenario_setup(name: str, seed: int | None) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     overrides = _parse_set(args.set)
-    if args.deployment and args.scenario:
-        raise UsageError("give --scenario or --deployment, not both")
-    if args.deployment:
+    if args.deployment and not args.scenario:
         dep = deployment_mod.load(resolve_deployment(args.deployment), overrides=overrides)
         label = dep.spec.name
         seed = dep.spec.seed if args.seed is None else args.seed
         duration = args.duration if args.duration is not None else dep.spec.duration_s
     else:
         prepared = _scenario_setup(args.scenario or "default", args.seed)
+        if args.deployment:
+            prepared = dataclasses.replace(prepared, deployment_path=resolve_deployment(args.deployment))
         for comp, values in overrides.items():
             prepared.overrides.setdefault(comp, {}).update(values)
         dep = deployment_mod.load(prepared.deployment_path, overrides=prepared.overrides)

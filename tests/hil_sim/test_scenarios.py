@@ -42,7 +42,7 @@ def test_shipped_scenarios_are_listed_and_valid():
         assert not rows[name].startswith("(invalid"), rows[name]
         s = scenario.load(name)
         assert s.name == name and s.file.scenario.mode in scenario.MODES
-        assert s.deployment_path.name == "sil_open_loop.toml"
+        assert s.deployment_path.name in ("sil.toml", "sil_open_loop.toml")
 
 
 def test_shipped_scenarios_have_what_they_promise():
@@ -118,7 +118,7 @@ def test_every_fault_kind_has_a_parameter_type_and_defaults_validate():
 def test_prepare_run_gives_deployment_overrides_seed_and_time_limit():
     run = scenario.prepare_run("flat", None)
     assert run.name == "flat" and run.seed == 1 and run.time_limit_s == 10.0
-    assert run.deployment_path.exists() and run.deployment_path.name == "sil_open_loop.toml"
+    assert run.deployment_path.exists() and run.deployment_path.name == "sil.toml"
     assert Path(run.overrides["sim"]["scenario"]).name == "flat.toml"
     assert run.overrides["sim"]["run_seed"] == 1
     assert run.overrides["open_loop"]["waypoints"][-1] == [1.2, 0.0]

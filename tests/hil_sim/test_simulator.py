@@ -39,7 +39,8 @@ def flat_runs(tmp_path_factory) -> list[Path]:
     outs = []
     for name in ("a", "b"):
         out = base / name
-        assert main(["run", "--scenario", "flat", "--out", str(out), "--no-progress"]) == 0
+        assert main(["run", "--scenario", "flat", "--deployment", "sil_open_loop", "--out", str(out),
+                     "--no-progress"]) == 0
         outs.append(out)
     return outs
 
