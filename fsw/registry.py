@@ -26,6 +26,10 @@ BUILTIN_COMPONENTS: dict[str, str] = {
     "optical_flow": "components.optical_flow.component:OpticalFlow",
     "vo": "components.visual_odometry.component:VisualOdometry",
     "tracker": "components.tracker.component:TargetTracking",
+    "guidance": "components.guidance.component:Guidance",
+    "modes": "components.modes.component:ModeManager",
+    "safeguard": "components.safeguard.component:Safeguard",
+    "stereo_hazards": "components.safeguard.stereo_component:StereoHazards",
 }
 
 

@@ -295,6 +295,15 @@ def prepare_run(name_or_path: str | Path, seed: int | None) -> PreparedRun:
         "open_loop": {"start": [f.start.x, f.start.y, f.start.yaw_deg], "waypoints": [list(p) for p in s.route()],
                       "speed_m_s": f.plan.speed_m_s, "turn_rate_rad_s": f.plan.turn_rate_rad_s},
         "loc": {"start": [f.start.x, f.start.y, f.start.yaw_deg]},
+        "guidance": {"start": [f.start.x, f.start.y, f.start.yaw_deg], "mode": f.scenario.mode,
+                     "waypoints": [[p.x, p.y] for p in f.waypoints], "speed_m_s": f.plan.speed_m_s,
+                     **({"goal": [f.goal.x, f.goal.y, f.goal.tolerance_m]} if f.goal else {}),
+                     **({"target": [f.target.x, f.target.y]} if f.target else {})},
+        "modes": {"initial_mode": f.scenario.mode,
+                  **({"goal": [f.goal.x, f.goal.y, f.goal.tolerance_m]} if f.goal else {}),
+                  **({"target": [f.target.x, f.target.y]} if f.target else {})},
+        **({"tracker": {"target_xy": [f.target.x, f.target.y], "target_diameter_m": f.target.diameter_m,
+                        "target_height_m": f.target.height_m}} if f.target else {}),
     }
     return PreparedRun(s.name, run_seed, s.deployment_path, overrides, f.scenario.time_limit_s, s)
 
