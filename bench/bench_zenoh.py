@@ -41,8 +41,6 @@ def echo_raw(port: int) -> None:
 def echo_bus(port: int) -> None:
     bus = ZenohBus(rover_id="bench", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"])
     bus.tap(lambda topic, msg: bus.publish("/pong", Sample(value=0.0)) if topic in ("/ping", "/image") else None)
-    bus.subscribe("/ping")
-    bus.subscribe("/image")
     time.sleep(3600)
 
 
@@ -83,7 +81,6 @@ def measure_bus(port: int) -> tuple[float, float]:
     bus = ZenohBus(rover_id="bench", listen=[f"tcp/127.0.0.1:{port}"])
     got = threading.Event()
     bus.tap(lambda topic, msg: got.set() if topic == "/pong" else None)
-    bus.subscribe("/pong")
     child = subprocess.Popen([sys.executable, __file__, "echo-bus", str(port)])
     try:
         small = Sample(value=1.0)

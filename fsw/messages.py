@@ -8,6 +8,7 @@ decoded without copying). Telemetry uses JSON with a JSON schema derived from th
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import Any, ClassVar, TypeVar
 
@@ -145,16 +146,59 @@ def encode_json(msg: Any) -> bytes:
 
 
 def decode_json(data: bytes | str, typ: type[M], where: str = "") -> M:
-    """Decode JSON telemetry back into a typed message."""
+    """Decode JSON telemetry back into a typed message.
+
+    JSON has no infinity or NaN, so the encoder writes non-finite floats as null; where the type
+    says float, a null is read back as NaN (infinity cannot be told apart from NaN after the trip).
+    """
     decoder = _json_decoders.get(typ)
     if decoder is None:
         decoder = msgspec.json.Decoder(typ, dec_hook=_dec_hook)
         _json_decoders[typ] = decoder
     try:
         result: M = decoder.decode(data)
-    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc:
+    except msgspec.ValidationError as exc:
+        if "got `null`" not in str(exc):
+            raise MessageDecodeError(typ.__name__, str(exc), where) from exc
+        try:
+            raw = msgspec.json.decode(data)
+            fixed = _nulls_to_nan(raw, msgspec.inspect.type_info(typ))
+            result = msgspec.convert(fixed, typ, dec_hook=_dec_hook)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc2:
+            raise MessageDecodeError(typ.__name__, str(exc2), where) from exc2
+    except (msgspec.DecodeError, ValueError, TypeError) as exc:
         raise MessageDecodeError(typ.__name__, str(exc), where) from exc
     return result
+
+
+def _accepts_none(t: msgspec.inspect.Type) -> bool:
+    return isinstance(t, msgspec.inspect.NoneType) or (
+        isinstance(t, msgspec.inspect.UnionType) and any(isinstance(x, msgspec.inspect.NoneType) for x in t.types))
+
+
+def _float_type(t: msgspec.inspect.Type) -> bool:
+    if isinstance(t, msgspec.inspect.FloatType):
+        return True
+    return isinstance(t, msgspec.inspect.UnionType) and any(isinstance(x, msgspec.inspect.FloatType) for x in t.types)
+
+
+def _nulls_to_nan(value: Any, t: msgspec.inspect.Type) -> Any:
+    """Replace JSON nulls by NaN wherever the message type expects a float (and not None)."""
+    if value is None:
+        return math.nan if _float_type(t) and not _accepts_none(t) else None
+    if isinstance(t, msgspec.inspect.UnionType):
+        inner = [x for x in t.types if not isinstance(x, msgspec.inspect.NoneType)]
+        return _nulls_to_nan(value, inner[0]) if len(inner) == 1 else value
+    if isinstance(t, msgspec.inspect.StructType) and isinstance(value, dict):
+        fields = {f.encode_name: f.type for f in t.fields}
+        return {k: _nulls_to_nan(v, fields[k]) if k in fields else v for k, v in value.items()}
+    if isinstance(t, (msgspec.inspect.ListType, msgspec.inspect.VarTupleType)) and isinstance(value, list):
+        return [_nulls_to_nan(v, t.item_type) for v in value]
+    if isinstance(t, msgspec.inspect.TupleType) and isinstance(value, list):
+        return [_nulls_to_nan(v, it) for v, it in zip(value, t.item_types, strict=False)]
+    if isinstance(t, msgspec.inspect.DictType) and isinstance(value, dict):
+        return {k: _nulls_to_nan(v, t.value_type) for k, v in value.items()}
+    return value
 
 
 def _schema_hook(typ: type) -> dict[str, Any]:

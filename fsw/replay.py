@@ -144,6 +144,7 @@ class Replayer:
                 continue
             if origin_ns is None:
                 origin_ns = log_time
+                origin_wall = self.clock.now()
             if self.paused:
                 paused_at = self.clock.now()
                 while self.paused and not self._stop and not self._step.is_set():

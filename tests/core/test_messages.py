@@ -76,3 +76,19 @@ def test_wrong_field_type_is_a_decode_error():
     bad = msgspec.msgpack.encode({"name": 3, "values": [], "cov": None})
     with pytest.raises(MessageDecodeError, match="name"):
         decode(bad, Payload)
+
+
+class WithFloats(Message, frozen=True, kw_only=True):
+    ttc: float
+    pair: tuple[float, float]
+    maybe: float | None = None
+    many: list[float] = []
+
+
+def test_non_finite_floats_survive_json_as_nan():
+    from fsw.messages import decode_json
+
+    msg = WithFloats(ttc=float("inf"), pair=(1.0, float("nan")), maybe=None, many=[float("-inf"), 2.0])
+    back = decode_json(encode_json(msg), WithFloats)
+    assert np.isnan(back.ttc) and back.pair[0] == 1.0 and np.isnan(back.pair[1])
+    assert back.maybe is None and np.isnan(back.many[0]) and back.many[1] == 2.0
