@@ -4,11 +4,12 @@ re-simulation (recorded sensor inputs through the flight software, outputs compa
 from __future__ import annotations
 
 import argparse
+import queue
 import re
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -133,11 +134,30 @@ class Replayer:
         self.stats.wall_s = self.clock.now() - wall_start
         return self.stats
 
+    def _read_ahead(self, out: queue.Queue[tuple[str, int, Message] | None]) -> None:
+        """Producer thread: read and decode ahead of the clock, so chunk decompression never makes a
+        message late (only the average read rate bounds the playback rate)."""
+        try:
+            for item in self.tf.iter_messages(start_ns=self.start_ns, end_ns=self.end_ns):
+                if self._stop:
+                    break
+                out.put(item)
+        finally:
+            out.put(None)
+
+    def _messages(self) -> Iterator[tuple[str, int, Message]]:
+        ahead: queue.Queue[tuple[str, int, Message] | None] = queue.Queue(maxsize=50_000)
+        reader = threading.Thread(target=self._read_ahead, args=(ahead,), daemon=True)
+        reader.start()
+        while (item := ahead.get()) is not None:
+            yield item
+        reader.join()
+
     def _play_once(self) -> None:
         origin_ns: int | None = None
         origin_wall = self.clock.now()
         last_clock_ns = -1
-        for topic, log_time, msg in self.tf.iter_messages(start_ns=self.start_ns, end_ns=self.end_ns):
+        for topic, log_time, msg in self._messages():
             if self._stop:
                 return
             if not self._selected(topic):
