@@ -30,7 +30,9 @@ from fsw import deployment as deployment_mod
 from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError
 from fsw.runtime import System, write_summary
 
-# One representative fault per kind: when, where, how strong, and which FDIR responses answer it right.
+# One representative fault per kind: when, where, how strong, which FDIR responses answer it right, and
+# (`detect_as`) which FDIR fault labels count as detecting it: FDIR isolates a symptom (a crashed
+# component is a `component_failure`, a hung one a `rate_group_overrun`, lost CAN frames a silent bus).
 DEFAULT_MATRIX: dict[str, dict[str, Any]] = {
     "stereo_camera_failure": {"target": "right", "start_s": 20.0, "params": {"mode": "no_frames"},
                               "expect": ["degrade"]},
@@ -44,13 +46,18 @@ DEFAULT_MATRIX: dict[str, dict[str, Any]] = {
     "stuck_encoder": {"target": "FL", "start_s": 20.0, "expect": ["warn", "degrade"]},
     "motor_stall": {"target": "ML", "start_s": 20.0, "expect": ["stop", "hold"]},
     "can_corruption": {"start_s": 20.0, "end_s": 30.0, "params": {"rate": 0.2}, "expect": ["warn"]},
-    "can_loss": {"start_s": 20.0, "end_s": 30.0, "params": {"rate": 1.0}, "expect": ["warn", "hold", "stop"]},
-    "bus_delay": {"start_s": 20.0, "end_s": 30.0, "params": {"delay_s": 0.5}, "expect": ["warn", "hold"]},
-    "bus_loss": {"start_s": 20.0, "end_s": 30.0, "params": {"rate": 0.9}, "expect": ["warn", "hold"]},
-    "component_crash": {"target": "loc", "start_s": 20.0, "end_s": 21.0, "expect": ["warn", "hold", "safe_mode"]},
-    "component_hang": {"target": "of", "start_s": 20.0, "end_s": 25.0, "expect": ["warn", "degrade", "hold"]},
+    "can_loss": {"start_s": 20.0, "end_s": 30.0, "params": {"rate": 1.0}, "expect": ["warn", "hold", "stop"],
+                 "detect_as": ["can_loss", "can_bus_failure", "imu_dropout"]},
+    "bus_delay": {"start_s": 20.0, "end_s": 30.0, "params": {"delay_s": 0.5}, "expect": ["warn", "degrade", "hold"],
+                  "detect_as": ["imu_dropout", "stereo_camera_failure"]},
+    "bus_loss": {"start_s": 20.0, "end_s": 30.0, "params": {"rate": 0.9}, "expect": ["warn", "degrade", "hold"],
+                 "detect_as": ["imu_dropout", "stereo_camera_failure"]},
+    "component_crash": {"target": "loc", "start_s": 20.0, "end_s": 21.0, "expect": ["warn", "hold", "safe_mode"],
+                        "detect_as": ["component_failure"]},
+    "component_hang": {"target": "of", "start_s": 20.0, "end_s": 25.0, "expect": ["warn", "degrade", "hold"],
+                       "detect_as": ["component_hang", "rate_group_overrun"]},
     "cpu_overload": {"target": "vo", "start_s": 20.0, "end_s": 30.0, "params": {"factor": 3.0},
-                     "expect": ["warn", "degrade"]},
+                     "expect": ["warn", "degrade"], "detect_as": ["rate_group_overrun"]},
     "excessive_tilt": {"start_s": 20.0, "params": {"roll_deg": 35.0, "ramp_s": 2.0}, "expect": ["stop", "safe_mode"]},
     "obstacle_in_path": {"start_s": 20.0, "params": {"distance_m": 2.5}, "expect": ["stop", "hold"]},
 }
@@ -64,6 +71,7 @@ class RunSpec:
     out_dir: str
     duration_s: float | None
     expect: tuple[str, ...]
+    detect_as: tuple[str, ...] = ()
 
 
 def load_matrix(path: str | None) -> dict[str, dict[str, Any]]:
@@ -84,7 +92,7 @@ def scenario_variant(base: Path, kind: str, fault: dict[str, Any] | None, out: P
     data = tomllib.loads(base.read_text())
     data.pop("faults", None)
     if fault is not None:
-        entry = {k: v for k, v in fault.items() if k != "expect"}
+        entry = {k: v for k, v in fault.items() if k not in ("expect", "detect_as")}
         entry["kind"] = kind
         entry.setdefault("id", f"campaign-{kind}")
         data["faults"] = [entry]
@@ -114,10 +122,14 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
 
 
 def judge(spec: RunSpec, summary: dict[str, Any], wall_s: float) -> dict[str, Any]:
-    detections = [d for d in summary["faults_detected"] if d["kind"] == spec.kind]
-    detected = bool(detections) and all(d["detected"] for d in detections)
-    latency = detections[0]["detection_latency_s"] if detected else None
-    response = detections[0]["response"] if detected else None
+    labels = set(spec.detect_as or (spec.kind,))
+    starts = [f["start_s"] for f in summary["faults_injected"] if f["kind"] == spec.kind]
+    start = min(starts) if starts else None
+    matching = [d for d in summary.get("detections", [])
+                if start is not None and d["t"] >= start - 1e-9 and d["fault_kind"] in labels]
+    detected = bool(matching)
+    latency = round(matching[0]["t"] - start, 6) if detected and start is not None else None
+    response = matching[0]["response"] if detected else None
     responses_seen = sorted({d["response"] for d in summary.get("detections", [])})
     nominal = spec.kind == "nominal"
     return {
@@ -218,7 +230,8 @@ def main(args: argparse.Namespace) -> int:
         n = args.nominal if kind == "nominal" else args.seeds
         for seed in range(1, n + 1):
             specs.append(RunSpec(kind, seed, str(variant), str(out / "runs" / f"{kind}-{seed}"), args.duration,
-                                 tuple(fault.get("expect", [])) if fault else ()))
+                                 tuple(fault.get("expect", [])) if fault else (),
+                                 tuple(fault.get("detect_as", [])) if fault else ()))
     console = Console()
     with Progress(console=console, disable=args.no_progress) as progress:
         task = progress.add_task(f"campaign ({len(specs)} runs)", total=len(specs))

@@ -50,6 +50,16 @@ ROLE_NODES = {"fsw": (NODE_FSW, NODE_HARDWARE), "hardware": (NODE_HARDWARE, NODE
 WIRE_FAULTS = ("can_corruption", "can_loss")
 
 
+def stuck_encoders(speeds_rad_s: list[float], *, moving_rad_s: float = 0.3, ratio: float = 0.2) -> int:
+    """Encoders reading (almost) no motion while the median wheel turns: a stuck encoder or a seized
+    wheel. Inner and outer wheels differ by the steering geometry, far less than this ratio."""
+    magnitudes = sorted(abs(v) for v in speeds_rad_s)
+    median = magnitudes[len(magnitudes) // 2]
+    if median < moving_rad_s:
+        return 0
+    return sum(1 for v in magnitudes if v < ratio * median)
+
+
 class CanGatewayParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     interface: Literal["virtual", "socketcan", "udp_multicast"] = "virtual"
     channel: str = "rover0"
@@ -112,6 +122,7 @@ class CanGateway(Component):
     rx_age_s = Telemetry(float, units="s", doc="time since the last valid frame from the peer (FDIR: can_silent)")
     rejected_recent = Telemetry(int, doc="frames rejected in the last second (FDIR: corruption on the wire)")
     stalled_wheels = Telemetry(int, doc="fsw role: wheels whose motor reports a stall in the newest status")
+    stuck_wheels = Telemetry(int, doc="fsw role: encoders reading no motion while the median wheel turns")
     wire_faults = Telemetry(int, doc="hardware role: frames corrupted or dropped by injected CAN faults")
     faults = Input(FaultStatus, required=False, depth=16, overflow=Overflow.KEEP_ALL,
                    doc="hardware role: /sim/faults; can_corruption / can_loss are applied to the frames on the wire")
@@ -133,6 +144,7 @@ class CanGateway(Component):
         self._wire: dict[str, FaultStatus] = {}
         self._rejections: deque[int] = deque()
         self._stalled = 0
+        self._stuck = 0
 
     # -- life cycle ------------------------------------------------------------------------------------
 
@@ -310,6 +322,7 @@ class CanGateway(Component):
                           f"(was {self._peer_state})", node=peer, state=result.state)
                 self._peer_state = result.state
         elif isinstance(result, WheelEncoders):
+            self._stuck = stuck_encoders(result.speeds_rad_s)
             ctx.emit(self.wheels, result)
         elif isinstance(result, SteeringAngles):
             ctx.emit(self.steering, result)
@@ -418,6 +431,7 @@ class CanGateway(Component):
             self._rejections.popleft()
         ctx.tlm(self.rejected_recent, len(self._rejections))
         ctx.tlm(self.stalled_wheels, self._stalled)
+        ctx.tlm(self.stuck_wheels, self._stuck)
         ctx.tlm(self.wire_faults, c["wire_faults"])
 
     def _log(self, ctx: StepContext, p: CanGatewayParams, port: Output[CanFrame], frame: can.Message,

@@ -443,3 +443,12 @@ def test_a_restarted_gateway_leaves_no_bus_behind(channel: str, peer: can.BusABC
     assert first() is None and gateway(h).can_bus is not None
     assert len(virtual.channels[channel]) == 2  # the old instance's bus was shut down with it
     gateway(h).close()
+
+
+def test_stuck_encoder_count():
+    from bus.can.gateway import stuck_encoders
+
+    assert stuck_encoders([1.0, 1.1, 0.9, 1.0, 1.05, 0.95]) == 0
+    assert stuck_encoders([0.0, 1.1, 0.9, 1.0, 1.05, 0.95]) == 1
+    assert stuck_encoders([0.0, 0.0, 0.0, 0.0, 0.0, 0.1]) == 0
+    assert stuck_encoders([0.7, -1.3, 0.7, -1.3, 0.7, -1.3]) == 0
