@@ -41,6 +41,7 @@ class CameraMonitorParams(Params, frozen=True, kw_only=True, forbid_unknown_fiel
     missing_factor: Annotated[float, msgspec.Meta(ge=1.01, le=10.0)] = 1.15
     black_mean_dn: Annotated[float, msgspec.Meta(ge=0.0, le=255.0)] = 8.0
     black_std_dn: Annotated[float, msgspec.Meta(ge=0.0, le=128.0)] = 3.0
+    reference_frames: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 2
 
 
 class _Side:
@@ -50,6 +51,9 @@ class _Side:
         self.black = False
         self.frozen = False
         self.mean = math.nan
+        self.noise = math.nan
+        self.contrast = math.nan
+        self.reference: list[tuple[float, float]] = []
 
 
 class CameraMonitor(Component):
@@ -68,11 +72,25 @@ class CameraMonitor(Component):
     right_age_s = Telemetry(float, units="s")
     left_mean_dn = Telemetry(float, units="DN")
     right_mean_dn = Telemetry(float, units="DN")
+    left_noise_ratio = Telemetry(float, doc="pixel noise against the camera's first frames (noise fault > 2)")
+    right_noise_ratio = Telemetry(float, doc="pixel noise against the camera's first frames (noise fault > 2)")
+    left_contrast_ratio = Telemetry(float, doc="image contrast against the first frames (dust on the lens < 0.5)")
+    right_contrast_ratio = Telemetry(float, doc="image contrast against the first frames (dust on the lens < 0.5)")
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
         self.sides = {"left": _Side(), "right": _Side()}
         self.next_report_ns = 0
+
+    @staticmethod
+    def _relative(side: _Side, noise: float, contrast: float) -> tuple[float, float]:
+        """Noise and contrast as ratios to the median of the camera's first healthy frames."""
+        if not side.reference:
+            return math.nan, math.nan
+        ref_noise = float(np.median([n for n, _ in side.reference]))
+        ref_contrast = float(np.median([c for _, c in side.reference]))
+        return (noise / ref_noise if ref_noise > 0 else math.nan,
+                contrast / ref_contrast if ref_contrast > 0 else math.nan)
 
     def step(self, ctx: StepContext) -> None:
         p = ctx.params
@@ -87,6 +105,9 @@ class CameraMonitor(Component):
                 side.previous = frame.data
                 side.last_ns = frame.header.stamp_ns
                 side.black, side.frozen, side.mean = verdict.black, verdict.frozen, verdict.mean_dn
+                if len(side.reference) < p.reference_frames and not verdict.black:
+                    side.reference.append((verdict.noise_dn, verdict.std_dn))
+                side.noise, side.contrast = self._relative(side, verdict.noise_dn, verdict.std_dn)
                 fresh = True
         missing_ns = p.missing_factor * period_ns
         if fresh:
@@ -106,6 +127,8 @@ class CameraMonitor(Component):
             ctx.tlm(getattr(self, f"{name}_frozen"), side.frozen and arriving)
             ctx.tlm(getattr(self, f"{name}_age_s"), age_ns * 1e-9)
             ctx.tlm(getattr(self, f"{name}_mean_dn"), side.mean)
+            ctx.tlm(getattr(self, f"{name}_noise_ratio"), side.noise)
+            ctx.tlm(getattr(self, f"{name}_contrast_ratio"), side.contrast)
         frozen_l = self.sides["left"].frozen
         frozen_r = self.sides["right"].frozen
         ctx.emit(self.status, CameraStatus(timestamp=Time.from_ns(ctx.time_ns), left_ok=ok["left"],

@@ -60,3 +60,26 @@ def test_black_and_frozen_frames():
     assert h.telemetry("left_ok") == [True, False, True, True]
     assert h.telemetry("left_frozen") == [False, False, False, True]
     assert not any(h.telemetry("right_frozen"))
+
+
+def test_noise_and_dust_are_measured_against_the_first_frames():
+    import cv2
+
+    base = cv2.GaussianBlur(RNG.integers(0, 256, (64, 64)).astype(np.float32), (0, 0), 2.0)
+    scene = np.clip((base - base.mean()) * 4 + 120, 0, 255)
+
+    def shot(noise: float, haze: float = 0.0) -> np.ndarray:
+        img = scene * (1 - haze) + 230 * haze + RNG.normal(0, noise, scene.shape)
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    seq = [(shot(2.0), shot(2.0))] * 5 + [(shot(12.0), shot(2.0)), (shot(2.0, haze=0.8), shot(2.0))]
+    h = ComponentHarness(CameraMonitor, params={"frame_rate_hz": 2.0}, rate_hz=10)
+    for left, right in seq:
+        h.send("left", frame(left))
+        h.send("right", frame(right))
+        h.step(5)
+    noise = h.telemetry("left_noise_ratio")
+    contrast = h.telemetry("left_contrast_ratio")
+    assert all(0.7 < n < 1.4 for n in noise[:5]) and noise[5] > 2.0
+    assert contrast[6] < 0.5 and all(c > 0.8 for c in contrast[:5])
+    assert all(0.7 < n < 1.4 for n in h.telemetry("right_noise_ratio"))
