@@ -105,7 +105,7 @@ class GuidanceParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     check_ahead_m: Annotated[float, msgspec.Meta(gt=0.0, le=50.0)] = 5.0
     rejoin_margin_m: Annotated[float, msgspec.Meta(ge=0.0, le=20.0)] = 1.5
     planner_cell_m: Annotated[float, msgspec.Meta(ge=0.05, le=2.0)] = 0.4
-    planner_inflate_m: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.8
+    planner_inflate_m: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.9
     planner_unknown_cost: Annotated[float, msgspec.Meta(ge=1.0, le=10.0)] = 1.5
     map_timeout_s: Positive = 5.0
     path_rate_hz: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 1.0

@@ -58,8 +58,9 @@ class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     Map and arcs: `map_*`, fan of `arc_count` arcs up to `max_curvature`, judged `arc_length_m` ahead of
     the front (`front_m` ahead of the centre) over a swath of `half_width_m`; cells under
     `min_goodness` block; an arc is clear when free for `clear_distance_m`; stop when the commanded arc
-    is free for less than `stop_distance_m`; a point turn is clear when no hazard lies within
-    `turn_radius_m` (the footprint's half diagonal, 1.06 m, and a margin)."""
+    is free for less than `stop_distance_m`; a point turn is clear when no obstacle (a step over
+    `obstacle_step_m`: a slope does not hit the wheels) lies within `turn_radius_m` (the footprint's
+    half diagonal, 1.06 m, and a margin)."""
 
     ttc_stop_s: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 5.0
     ttc_window_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.5
@@ -87,6 +88,7 @@ class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     clear_distance_m: Annotated[float, msgspec.Meta(ge=0.0, le=20.0)] = 2.0
     stop_distance_m: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.4
     turn_radius_m: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 1.15
+    obstacle_step_m: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 0.25
     scene_max_cubes: Annotated[int, msgspec.Meta(ge=0, le=20000)] = 400
     scene_radius_m: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 8.0
 
@@ -129,6 +131,9 @@ class Safeguard(Component):
         self.grid = TraversabilityGrid(resolution_m=p.map_resolution_m, size_m=p.map_size_m,
                                        recentre_margin_m=min(8.0, 0.3 * p.map_size_m), forget=p.map_forget,
                                        range_scale_m=p.map_range_scale_m)
+        self.obstacles = TraversabilityGrid(resolution_m=p.map_resolution_m, size_m=p.map_size_m,
+                                            recentre_margin_m=min(8.0, 0.3 * p.map_size_m), forget=p.map_forget,
+                                            range_scale_m=p.map_range_scale_m)
         self.geometry = ArcGeometry(length_m=p.arc_length_m, half_width_m=p.half_width_m, front_m=p.front_m,
                                     sample_m=min(0.1, 0.5 * p.map_resolution_m))
         self.fan = arc_fan(p.arc_count, p.max_curvature)
@@ -157,7 +162,7 @@ class Safeguard(Component):
         commanded_free = math.inf
         turn_clear = True
         if pose is not None and self.grid.observations > 0:
-            turn_clear = not blocked_within(self.grid, pose, p.turn_radius_m, min_goodness=p.min_goodness)
+            turn_clear = not blocked_within(self.obstacles, pose, p.turn_radius_m, min_goodness=0.5)
             lengths = arc_free_lengths(self.grid, pose, [*self.fan, commanded_k], geometry=self.geometry,
                                        min_goodness=p.min_goodness)
             arcs = list(self.fan)
@@ -256,6 +261,10 @@ class Safeguard(Component):
         for hazard in maps:
             self.grid.fuse(hazard.goodness, origin_x_m=hazard.origin_x_m, origin_y_m=hazard.origin_y_m,
                            resolution_m=hazard.resolution_m, pose=pose)
+            step = np.asarray(hazard.step_m, dtype=np.float64)
+            obstacle = np.where(np.isfinite(step), np.where(step > self.p.obstacle_step_m, 0.0, 1.0), np.nan)
+            self.obstacles.fuse(obstacle, origin_x_m=hazard.origin_x_m, origin_y_m=hazard.origin_y_m,
+                                resolution_m=hazard.resolution_m, pose=pose)
             self.last_hazard_t = ctx.t
 
     # -- outputs -------------------------------------------------------------------------------------

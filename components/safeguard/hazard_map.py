@@ -7,8 +7,8 @@ ground; each cell is summarised by its point centroid and median height (the med
 mismatches). Each cell is then
 judged over patches around it, as MER's GESTALT does with rover-sized patches:
 
-- a least-squares plane z = a + b x + c y is fitted to the cell heights of a rover-sized patch (5x5
-  cells = 1 m by default): `tilt_deg` is the angle of its normal from vertical;
+- a least-squares plane z = a + b x + c y is fitted to the cell heights of a rover-sized patch (7x7
+  cells = 1.4 m by default): `tilt_deg` is the angle of its normal from vertical;
 - `step_m` is the height range about that plane of the cells close by (3x3), highest minus lowest, so
   a rock or a ledge shows its height while a smooth slope does not; `roughness_m` is their RMS;
 - each of the three gives a goodness: 1 up to `safe_fraction` of its limit, falling linearly to 0 at
@@ -89,7 +89,8 @@ class HazardGrid:
 class HazardLimits:
     """What the rover can cross: steps and slopes up to these limits; goodness starts falling at
     `safe_fraction` of each. The ground plane of a cell is fitted over the square of cells within
-    `plane_radius_cells` (2: 5x5 cells, 1 m at 0.2 m cells, about the rover's wheel span); step and
+    `plane_radius_cells` (3: 7x7 cells, 1.4 m at 0.2 m cells, about the rover's footprint, so the tilt is
+    close to the one the body would take there); step and
     roughness are taken over the cells within `step_radius_cells` (1: 3x3) about that plane. A cell
     counts when it holds `min_cell_points` points; it is known when it counts and so do `min_cells` of
     its plane patch."""
@@ -99,8 +100,8 @@ class HazardLimits:
     max_roughness_m: float = 0.1
     safe_fraction: float = 0.5
     min_cell_points: int = 3
-    min_cells: int = 6
-    plane_radius_cells: int = 2
+    min_cells: int = 10
+    plane_radius_cells: int = 3
     step_radius_cells: int = 1
 
     def __post_init__(self) -> None:

@@ -61,7 +61,7 @@ class StereoHazardsParams(Params, frozen=True, kw_only=True, forbid_unknown_fiel
     max_roughness_m: Positive = 0.1
     safe_fraction: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.5
     min_cell_points: Annotated[int, msgspec.Meta(ge=1)] = 3
-    min_cells: Annotated[int, msgspec.Meta(ge=3)] = 6
+    min_cells: Annotated[int, msgspec.Meta(ge=3)] = 10
     stride: Annotated[int, msgspec.Meta(ge=1, le=8)] = 1
     near_stride: Annotated[int, msgspec.Meta(ge=1, le=8)] = 2
     max_pair_skew_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.02

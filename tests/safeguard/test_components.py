@@ -35,9 +35,19 @@ def rock_map(distance_m: float, width_m: float = 0.6) -> HazardMap:
     goodness = np.ones((rows, cols), dtype=np.float32)
     rock = (xs[:, None] >= distance_m) & (xs[:, None] <= distance_m + 0.4) & (np.abs(ys[None, :]) <= width_m / 2)
     goodness[rock] = 0.0
+    step = np.where(rock, 0.4, 0.02).astype(np.float32)
     zeros = np.zeros_like(goodness)
-    return HazardMap(resolution_m=res, origin_x_m=0.8, origin_y_m=-3.0, step_m=zeros, tilt_deg=zeros,
+    return HazardMap(resolution_m=res, origin_x_m=0.8, origin_y_m=-3.0, step_m=step, tilt_deg=zeros,
                      roughness_m=zeros, goodness=goodness)
+
+
+def slope_map() -> HazardMap:
+    """A body-frame hazard map of a steep slope ahead: impassable by tilt, no step."""
+    rows, cols, res = 30, 30, 0.2
+    goodness = np.zeros((rows, cols), dtype=np.float32)
+    zeros = np.zeros_like(goodness)
+    return HazardMap(resolution_m=res, origin_x_m=0.8, origin_y_m=-3.0, step_m=zeros + 0.05,
+                     tilt_deg=zeros + 30.0, roughness_m=zeros, goodness=goodness)
 
 
 def harness(**params: object) -> ComponentHarness:
@@ -119,6 +129,15 @@ def test_a_rock_further_ahead_leaves_the_sharp_turns_clear_and_no_stop() -> None
     assert h.telemetry("commanded_free_m")[-1] == pytest.approx(2.4 - 0.8, abs=0.11)
     assert 0.0 not in advice.clear_arcs
     assert 0.5 in advice.clear_arcs and -0.5 in advice.clear_arcs
+
+
+def test_a_steep_slope_blocks_the_arcs_but_not_a_turn_in_place() -> None:
+    h = harness()
+    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, 0.0, 0.0))))
+    h.send("hazards", slope_map())
+    h.step()
+    advice = h.last("avoidance")
+    assert not advice.clear_arcs and advice.turn_clear
 
 
 def test_optical_flow_only_navigation_ignores_stereo_maps() -> None:

@@ -1,0 +1,1 @@
+"""Operation modes (seed paper Table 1) and the ModeManager component."""
