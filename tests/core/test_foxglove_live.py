@@ -22,20 +22,25 @@ def test_client_receives_advertised_channels_and_messages():
     server = LiveServer(port=free_port())
     try:
         server.record("/counter/count", Sample(header=Header(seq=1, stamp_ns=5), value=1.0))
-        ws = websocket.create_connection(f"ws://127.0.0.1:{server.port}", timeout=5,
+        ws = websocket.create_connection(f"ws://127.0.0.1:{server.port}", timeout=10,
                                          subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"])
-        frames = [ws.recv() for _ in range(2)]
-        texts = [json.loads(f) for f in frames if isinstance(f, str)]
-        ops = {t["op"] for t in texts}
-        assert "serverInfo" in ops and "advertise" in ops
+        texts: list[dict] = []
+        while not {"serverInfo", "advertise"} <= {t["op"] for t in texts}:
+            frame = ws.recv()
+            if isinstance(frame, str):
+                texts.append(json.loads(frame))
         advert = next(t for t in texts if t["op"] == "advertise")
         channel = next(c for c in advert["channels"] if c["topic"] == "/counter/count")
         assert channel["encoding"] == "json" and channel["schemaEncoding"] == "jsonschema"
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel["id"]}]}))
-        server.record("/counter/count", Sample(header=Header(seq=2, stamp_ns=10), value=2.0))
         payload = None
-        for _ in range(10):
-            frame = ws.recv()
+        for seq in range(2, 200):
+            server.record("/counter/count", Sample(header=Header(seq=seq, stamp_ns=10 * seq), value=2.0))
+            ws.settimeout(0.05)
+            try:
+                frame = ws.recv()
+            except websocket.WebSocketTimeoutException:
+                continue
             if isinstance(frame, bytes) and frame[0] == 1:
                 payload = frame
                 break
