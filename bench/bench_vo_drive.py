@@ -16,11 +16,20 @@ Trajectories, all sampled at the frames:
 - baseline, same run: wheel odometry (encoder speed and the wheels' yaw rate, so slip goes unseen),
   with the same true roll and pitch.
 Drift = final position error / distance travelled (%). Targets: >= 97 % converged, <= 2 % drift.
-Per step: horizontal translation error (% of the step; monocular VO cannot see vertical motion) and
-rotation error against the true camera motion.
+Per step: horizontal translation error (% of the step) and rotation error against the true camera
+motion, and the NEES of the reported 6x6 covariance against that error (mean; the attitude given is
+true, so about 4 of its 6 dimensions carry error: a consistent covariance gives about 4).
+
+Fused traverse (the stereo-failure case end to end): a `RoverEKF` fed a simulated IMU (hil_sim.sensors
+ImuModel at 50 Hz), the wheel odometry, gravity updates at rest and the VO motions, with the VO fed the
+filter's own attitude (closed loop, as on the rover) and wheel noise set for hil_sim's rover
+(``HIL_SIM_WHEEL_NOISE``); final position error % of distance, beside the same filter without VO
+(baseline, same run), and the OF-only case once more without the filter's re-opening of the odometry
+scale after repeated VO rejections. Target: <= 2 % with OF-only VO.
 
 Run: ``.venv/bin/python bench/bench_vo_drive.py`` (``--seeds 5 11 23``, ``--frame-rate 1.0``,
-``--relief-scale 1.0``: monocular VO assumes locally flat ground, so its drift grows with the relief).
+``--relief-scale 1.0``: monocular VO fits the local ground slope, but its drift still grows with the
+relief; ``--no-fused`` skips the fused traverses).
 """
 
 from __future__ import annotations
@@ -36,6 +45,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from components.localisation import InitialState, RoverEKF, RoverEKFParams
+from components.localisation.rotations import quat_from_matrix, quat_to_matrix
 from components.visual_odometry import so3_log, trajectory_drift
 from components.visual_odometry.component import (
     MODE_OF_ONLY,
@@ -53,7 +64,7 @@ from hil_sim.camera import StereoRig, navcam_rig, rotation_world_from_body
 from hil_sim.render import sun_direction, warmup
 from hil_sim.rover import DriveLimits, Rover
 from hil_sim.scenario import Scenario, load
-from hil_sim.sensors import StereoCamera
+from hil_sim.sensors import ImuModel, StereoCamera
 from hil_sim.terrain import Terrain
 
 Array = np.ndarray
@@ -65,6 +76,13 @@ TIME_LIMIT_S = 600.0
 BLOCKED_LIMIT_S = 3.0
 ROUTE_CORRIDOR_M = 3.0
 FRAME_PERIOD_NS = 1_000_000_000
+GRAVITY_UPDATE_EVERY = 5
+"""Sim steps (50 Hz) between gravity-direction updates of the fused filter (it applies them only at rest)."""
+HIL_SIM_WHEEL_NOISE = (0.02, 0.1, 0.1)
+"""Wheel-odometry noise of the fused filter for hil_sim's rover (slip noise, side-slip on slopes, suspension):
+forward speed, lateral and vertical velocity sigmas, m/s.
+With RoverEKFParams' defaults (0.005, 0.01, 0.01 m/s) the wheel constraints pull the filter's attitude by
+mrad per second and it rejects even exact VO as an outlier (NIS) about half the time on these drives."""
 
 
 def quaternion_xyzw(R: Array) -> tuple[float, float, float, float]:
@@ -103,6 +121,11 @@ class Sample:
     wheel_distance_m: float
     wheel_yaw_rad: float
     wheel_xy: Array
+    t: float = 0.0
+    imu: Array = field(default_factory=lambda: np.zeros((0, 7)))
+    """IMU samples since the previous frame: rows (t, gyro xyz, accel xyz)."""
+    wheels: Array = field(default_factory=lambda: np.zeros((0, 3)))
+    """Wheel odometry since the previous frame: rows (t, forward speed, yaw rate)."""
 
 
 def steer(rover: Rover, target: tuple[float, float]) -> LocomotionCommand:
@@ -117,21 +140,27 @@ def steer(rover: Rover, target: tuple[float, float]) -> LocomotionCommand:
 
 
 def drive(terrain: Terrain, scenario: Scenario, camera: StereoCamera, frame_rate_hz: float,
-          rng: np.random.Generator) -> Iterator[Sample]:
-    """Drive the scenario's route; yield a rendered pair every 1 / frame_rate_hz seconds."""
+          rng: np.random.Generator, imu_rng: np.random.Generator) -> Iterator[Sample]:
+    """Drive the scenario's route; yield a rendered pair every 1 / frame_rate_hz seconds, with the IMU
+    (from ``imu_rng``, so the drive itself does not depend on it) and wheel odometry since the last."""
     start = scenario.file.start
     rover = Rover(terrain, x=start.x, y=start.y, yaw=math.radians(start.yaw_deg), rng=rng)
     route = scenario.route()
     frame_every = max(1, round(1.0 / (frame_rate_hz * SIM_DT_S)))
     wheel_yaw, wheel_distance = rover.state.yaw, 0.0
     wheel_xy = np.array([rover.state.x, rover.state.y])
+    imu_model = ImuModel(rng=imu_rng)
+    imu: list[list[float]] = []
+    wheels: list[list[float]] = []
     blocked_s, t, step, index = 0.0, 0.0, 0, 0
     while route and t < TIME_LIMIT_S and blocked_s < BLOCKED_LIMIT_S:
         if step % frame_every == 0:
             frame = camera.capture(terrain, rover.rotation(), rover.position())
             st = rover.state
             yield Sample(index, frame.left, frame.right, rover.rotation(), rover.position(), st.pitch, st.roll,
-                         wheel_distance, wheel_yaw, wheel_xy.copy())
+                         wheel_distance, wheel_yaw, wheel_xy.copy(), t, np.array(imu).reshape(-1, 7),
+                         np.array(wheels).reshape(-1, 3))
+            imu, wheels = [], []
             index += 1
         if math.hypot(route[0][0] - rover.state.x, route[0][1] - rover.state.y) < WAYPOINT_REACHED_M:
             route.pop(0)
@@ -146,6 +175,9 @@ def drive(terrain: Terrain, scenario: Scenario, camera: StereoCamera, frame_rate
         wheel_xy += (R_wheel @ np.array([st.wheel_speed_m_s * SIM_DT_S, 0.0, 0.0]))[:2]
         t += SIM_DT_S
         step += 1
+        sample = imu_model.sample(st.omega_body, rover.specific_force_body(), SIM_DT_S)
+        imu.append([t, *sample.gyro, *sample.accel])
+        wheels.append([t, st.wheel_speed_m_s, st.wheel_yaw_rate_rad_s])
     if blocked_s >= BLOCKED_LIMIT_S:
         print(f"  (drive ended early: blocked by a rock at ({rover.state.x:.1f}, {rover.state.y:.1f}))")
 
@@ -177,6 +209,7 @@ class VOChain:
     failures: int = 0
     step_translation_pct: list[float] = field(default_factory=list)
     step_rotation_deg: list[float] = field(default_factory=list)
+    step_nees: list[float] = field(default_factory=list)
     reasons: dict[str, int] = field(default_factory=dict)
 
     def start(self, sample: Sample) -> None:
@@ -196,7 +229,7 @@ class VOChain:
             t_body = R_bc @ t_cam - (R_body - np.eye(3)) @ p_bc
             self.yaw = yaw_of(R_world_prev @ R_body)
             self.position = self.position + R_world_prev @ t_body
-            self._score(prev, curr, R_cam, t_cam, rig, side)
+            self._score(prev, curr, R_cam, t_cam, np.asarray(motion.cov).reshape(6, 6), rig, side)
         else:
             self.failures += 1
             reason = motion.reason.split(":")[0] if motion is not None else "no update"
@@ -207,7 +240,8 @@ class VOChain:
         self.attempts += 1
         self.xy.append(self.position[:2].copy())
 
-    def _score(self, prev: Sample, curr: Sample, R_cam: Array, t_cam: Array, rig: StereoRig, side: str) -> None:
+    def _score(self, prev: Sample, curr: Sample, R_cam: Array, t_cam: Array, cov: Array, rig: StereoRig,
+               side: str) -> None:
         poses = []
         for sample in (prev, curr):
             pose = rig.left_pose(sample.R_world_from_body, sample.position)
@@ -219,6 +253,9 @@ class VOChain:
         if length > 0.05:
             self.step_translation_pct.append(100.0 * float(np.linalg.norm(horizontal - horizontal_true)) / length)
         self.step_rotation_deg.append(math.degrees(float(np.linalg.norm(so3_log(R_cam.T @ R_true)))))
+        t_true = poses[0].R_world_from_cam.T @ (poses[1].position - poses[0].position)
+        error = np.concatenate([t_true - t_cam, so3_log(R_cam.T @ R_true)])
+        self.step_nees.append(float(error @ np.linalg.solve(cov, error)))
 
 
 @dataclass
@@ -240,12 +277,14 @@ class Setup:
         assert isinstance(h.params, VisualOdometryParams)
         return cls(label, h, VOChain(h.params))
 
-    def feed(self, sample: Sample, camera: StereoCamera) -> VisualMotion | None:
+    def feed(self, sample: Sample, camera: StereoCamera, attitude: Array | None = None) -> VisualMotion | None:
+        """One frame through the component; ``attitude`` (world from body) defaults to the true one."""
         h = self.harness
         stamp = h.scheduler.tick * FRAME_PERIOD_NS
+        R_world_from_body = sample.R_world_from_body if attitude is None else attitude
         h.send("nav_state", NavState(
             timestamp=Time.from_ns(stamp), position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
-            orientation=quaternion_xyzw(sample.R_world_from_body), dim=0, covariance=[],
+            orientation=quaternion_xyzw(R_world_from_body), dim=0, covariance=[],
             position_cov_xy=(0.0, 0.0, 0.0, 0.0)), stamp_ns=stamp)
         for side, data in (("left", sample.left), ("right", sample.right)):
             h.send(side, camera.image(side, data, stamp, sample.index), stamp_ns=stamp)
@@ -257,7 +296,72 @@ class Setup:
         return out[-1] if len(out) > before else None
 
 
-def run_drive(seed: int, frame_rate_hz: float, relief_scale: float) -> dict[str, dict[str, float]]:
+def _triple(values: Array) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in np.asarray(values).reshape(3))
+    return x, y, z
+
+
+@dataclass
+class FusedTraverse:
+    """RoverEKF on IMU, wheels, gravity at rest and (optionally) VO whose attitude comes from the filter."""
+
+    label: str
+    ekf: RoverEKF
+    setup: Setup | None
+    xy: list[Array] = field(default_factory=list)
+    frame_t: float | None = None
+    vo_accepted: int = 0
+    vo_rejected: int = 0
+    steps: int = 0
+
+    @classmethod
+    def make(cls, label: str, sample: Sample, setup: Setup | None, *, vo_rule: bool = True) -> FusedTraverse:
+        """A filter started at the true pose; ``vo_rule=False`` turns off the re-opening of the odometry
+        scale after repeated VO rejections (for comparison)."""
+        vo = setup.chain.params if setup is not None else VisualOdometryParams()
+        R_bc = body_from_camera(math.radians(vo.pitch_down_deg))
+        speed_noise, lateral_noise, vertical_noise = HIL_SIM_WHEEL_NOISE
+        params = RoverEKFParams(
+            gyro_noise_density=ImuModel().noise.gyro_noise_rad_s * math.sqrt(SIM_DT_S),
+            accel_noise_density=ImuModel().noise.accel_noise_m_s2 * math.sqrt(SIM_DT_S),
+            camera_to_body_rotation=tuple(tuple(float(v) for v in row) for row in R_bc),
+            camera_position_body=_triple(camera_position_body(vo, "left")),
+            vo_timeout_s=None,
+            wheel_speed_noise=speed_noise,
+            lateral_velocity_noise=lateral_noise,
+            vertical_velocity_noise=vertical_noise,
+            scale_reset_after_vo_rejections=RoverEKFParams().scale_reset_after_vo_rejections if vo_rule else 10**9,
+        )
+        q = quat_from_matrix(sample.R_world_from_body)
+        initial = InitialState(t=sample.t, position=_triple(sample.position),
+                               quaternion=(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+        return cls(label, RoverEKF(params, initial), setup)
+
+    def advance(self, sample: Sample, camera: StereoCamera) -> None:
+        """Filter the IMU and wheels up to this frame, then the VO of the frame (fed the filter's attitude)."""
+        ekf = self.ekf
+        for (t, *imu), (_, speed, yaw_rate) in zip(sample.imu, sample.wheels, strict=True):
+            ekf.predict_imu(float(t), imu[:3], imu[3:])
+            ekf.update_wheel_odometry(float(t), float(speed), float(yaw_rate))
+            self.steps += 1
+            if self.steps % GRAVITY_UPDATE_EVERY == 0:
+                ekf.update_attitude_from_accel(float(t))
+        repeated = self.frame_t is not None and sample.t <= self.frame_t  # the drive re-yields at waypoints
+        if self.setup is not None and not repeated:
+            motion = self.setup.feed(sample, camera, attitude=quat_to_matrix(ekf.state().quaternion))
+            if self.frame_t is not None and motion is not None and motion.ok:
+                result = ekf.update_visual_odometry(sample.t, np.asarray(motion.R).reshape(3, 3),
+                                                    np.asarray(motion.t), np.asarray(motion.cov).reshape(6, 6),
+                                                    self.frame_t)
+                self.vo_accepted += int(result.accepted)
+                self.vo_rejected += int(not result.accepted)
+            else:
+                ekf.mark_camera_frame(sample.t)
+            self.frame_t = sample.t
+        self.xy.append(ekf.state().position[:2].copy())
+
+
+def run_drive(seed: int, frame_rate_hz: float, relief_scale: float, fused: bool) -> dict[str, dict[str, float]]:
     scenario = load("default")
     base = scenario.terrain
     config = dataclasses.replace(base, seed=seed, relief_amplitude_m=relief_scale * base.relief_amplitude_m,
@@ -278,8 +382,10 @@ def run_drive(seed: int, frame_rate_hz: float, relief_scale: float) -> dict[str,
     ]
     truth_xy: list[Array] = []
     wheel_xy: list[Array] = []
+    traverses: list[FusedTraverse] = []
     prev: Sample | None = None
-    for sample in drive(terrain, scenario, camera, frame_rate_hz, np.random.default_rng(seed)):
+    for sample in drive(terrain, scenario, camera, frame_rate_hz, np.random.default_rng(seed),
+                        np.random.default_rng(seed + 2000)):
         truth_xy.append(sample.position[:2].copy())
         wheel_xy.append(sample.wheel_xy.copy())
         for setup in setups:
@@ -288,6 +394,16 @@ def run_drive(seed: int, frame_rate_hz: float, relief_scale: float) -> dict[str,
                 setup.chain.start(sample)
             else:
                 setup.chain.advance(prev, sample, motion, rig)
+        if prev is None and fused:
+            traverses = [
+                FusedTraverse.make("EKF wheels + IMU", sample, None),
+                FusedTraverse.make("EKF + stereo VO", sample, Setup.make("stereo", camera, of_only=False)),
+                FusedTraverse.make("EKF + OF-only VO", sample, Setup.make("OF-only", camera, of_only=True)),
+                FusedTraverse.make("EKF + OF-only, no VO rule", sample, Setup.make("OF-only", camera, of_only=True),
+                                   vo_rule=False),
+            ]
+        for traverse in traverses:
+            traverse.advance(sample, camera)
         prev = sample
     truth = np.array(truth_xy)
     distance = float(np.sum(np.linalg.norm(np.diff(truth, axis=0), axis=1)))
@@ -305,13 +421,23 @@ def run_drive(seed: int, frame_rate_hz: float, relief_scale: float) -> dict[str,
             "step_translation_pct": statistics.median(chain.step_translation_pct or [math.nan]),
             "step_rotation_deg": statistics.median(chain.step_rotation_deg or [math.nan]),
             "step_ms": 1e3 * statistics.median(setup.step_s),
+            "nees": statistics.fmean(chain.step_nees or [math.nan]),
         }
         reasons = ", ".join(f"{n}x {r}" for r, n in sorted(chain.reasons.items(), key=lambda kv: -kv[1]))
         print(f"  {setup.label:24s} converged {converged:6.2f} %  drift {drift:5.2f} %  "
               f"(ratio to wheels {drift / wheel_drift:.2f})  per step: horizontal translation err median "
               f"{figures[setup.label]['step_translation_pct']:.2f} %, rotation err median "
-              f"{figures[setup.label]['step_rotation_deg']:.3f} deg, "
+              f"{figures[setup.label]['step_rotation_deg']:.3f} deg, NEES mean {figures[setup.label]['nees']:.1f}, "
               f"{figures[setup.label]['step_ms']:.0f} ms/update" + (f"  failures: {reasons}" if reasons else ""))
+    baseline = math.nan
+    for traverse in traverses:
+        error = trajectory_drift(np.array(traverse.xy), truth)
+        baseline = error if traverse.setup is None else baseline
+        figures[traverse.label] = {"drift_pct": error, "converged_pct": math.nan}
+        vo = (f"  VO accepted {traverse.vo_accepted}, rejected {traverse.vo_rejected}, scale re-opened "
+              f"{traverse.ekf.state().scale_reopenings}x" if traverse.setup is not None else "  (baseline)")
+        print(f"  {traverse.label:24s} final position error {error:5.2f} % of distance "
+              f"(ratio to EKF without VO {error / baseline:.2f}){vo}")
     return figures
 
 
@@ -321,19 +447,30 @@ def main() -> None:
     parser.add_argument("--frame-rate", type=float, default=1.0, help="NavCam pairs per second (0.25 m/s drive)")
     parser.add_argument("--relief-scale", type=float, default=1.0,
                         help="scales the terrain relief and ridges of the default scenario (1 = as shipped)")
+    parser.add_argument("--no-fused", action="store_true", help="skip the fused (EKF) traverses")
     args = parser.parse_args()
     warmup()
     print(f"terrain: default scenario style, relief x {args.relief_scale:g}; {args.frame_rate:g} pairs/s")
-    results = [run_drive(seed, args.frame_rate, args.relief_scale) for seed in args.seeds]
+    results = [run_drive(seed, args.frame_rate, args.relief_scale, not args.no_fused) for seed in args.seeds]
     print(f"\nmedian over {len(results)} drives (targets: converged >= 97 %, drift <= 2 %):")
     wheel = statistics.median(r["wheel odometry"]["drift_pct"] for r in results)
     print(f"  {'wheel odometry':24s} drift {wheel:5.2f} %  (baseline)")
-    for label in [k for k in results[0] if k != "wheel odometry"]:
+    for label in [k for k in results[0] if k != "wheel odometry" and not k.startswith("EKF")]:
         drift = statistics.median(r[label]["drift_pct"] for r in results)
         converged = statistics.median(r[label]["converged_pct"] for r in results)
         worst = max(r[label]["drift_pct"] for r in results)
+        nees = statistics.median(r[label]["nees"] for r in results)
         print(f"  {label:24s} converged {converged:6.2f} %  drift {drift:5.2f} % (worst {worst:.2f} %)  "
-              f"drift ratio to wheel odometry {drift / wheel:.2f}")
+              f"drift ratio to wheel odometry {drift / wheel:.2f}  NEES mean {nees:.1f}")
+    fused = [k for k in results[0] if k.startswith("EKF")]
+    if fused:
+        print("fused traverses, final position error % of distance (target with OF-only VO: <= 2 %):")
+        ekf_baseline = statistics.median(r[fused[0]]["drift_pct"] for r in results)
+        for label in fused:
+            error = statistics.median(r[label]["drift_pct"] for r in results)
+            worst = max(r[label]["drift_pct"] for r in results)
+            print(f"  {label:24s} median {error:5.2f} % (worst {worst:.2f} %)  ratio to EKF without VO "
+                  f"{error / ekf_baseline:.2f}")
 
 
 if __name__ == "__main__":

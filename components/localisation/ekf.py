@@ -31,7 +31,10 @@ is estimated from the forward speed against VO and the accelerometer only.
 
 Every measurement computes ``y``, ``S`` and ``NIS = yᵀ S⁻¹ y`` first; it is applied only if NIS is under
 the chi-square gate of its dimension (robot_localization's Mahalanobis gate, PX4 EKF2's innovation test),
-otherwise it is counted as rejected and the state is left untouched.
+otherwise it is counted as rejected and the state is left untouched. A run of rejections says the filter
+itself is off: ``scale_reset_after_wheel_rejections`` wheel or ``scale_reset_after_vo_rejections`` VO
+rejections in a row re-open the odometry-scale variance (for VO together with the velocity it implies),
+so that a scale pulled off by bad VO cannot lock every later, good VO out.
 """
 
 from __future__ import annotations
@@ -158,6 +161,8 @@ class FilterState:
     sensors: dict[str, SensorStatus]
     degraded: bool
     slip: SlipEstimate
+    scale_reopenings: int = 0
+    """How often repeated wheel or VO rejections have re-opened the odometry-scale variance."""
 
     @property
     def roll_pitch_yaw(self) -> tuple[float, float, float]:
@@ -268,6 +273,7 @@ class RoverEKF:
         }
         self._start_time = self.t
         self._last_vo_time = -math.inf
+        self._scale_reopenings = 0
         self._reported_timed_out: set[str] = set()
         self._slip = SlipEstimator(p.slip_window_s, p.slip_min_wheel_distance_m)
 
@@ -482,6 +488,7 @@ class RoverEKF:
             sensors={name: record.snapshot() for name, record in self._sensors.items()},
             degraded=any(record.timed_out for record in self._sensors.values()),
             slip=self._slip.estimate(),
+            scale_reopenings=self._scale_reopenings,
         )
 
     # ------------------------------------------------------------------ internals
@@ -515,12 +522,7 @@ class RoverEKF:
             record.rejected += 1
             record.consecutive_rejections += 1
             record.last_reason = REASON_GATE
-            if (
-                record.name == SENSOR_WHEEL
-                and record.consecutive_rejections % self.params.scale_reset_after_wheel_rejections == 0
-                and self._scale_varies()
-            ):
-                self.P[SCALE, SCALE] = max(float(self.P[SCALE, SCALE]), self.params.odometry_scale_sigma**2)
+            self._reopen_scale_after_rejections(record)
         else:
             K = kalman_gain(inn)
             P = optimal_covariance_update(self.P, inn, K)
@@ -544,6 +546,35 @@ class RoverEKF:
             gate=gate,
             rejected_count=record.rejected,
         )
+
+    def _reopen_scale_after_rejections(self, record: _SensorRecord) -> None:
+        """Every N consecutive wheel or VO rejections while VO is arriving, re-open the scale variance.
+
+        Wheel rejections (the wheels disagree with a scale VO set: slip changed faster than modelled) raise
+        ``P[c, c]`` to at least ``odometry_scale_sigma²``, so the next wheel update re-fits ``c`` against
+        the velocity VO and the IMU hold. VO rejections mean the scale was pulled off (e.g. by monocular VO
+        over uneven ground) and is now too confident for good VO to pass the gate; there the velocity
+        follows the scale (the wheels measure ``c·v``), so the variance is added along the direction that
+        keeps the wheel speed explained, ``δv_forward = -(v_forward / c) δc``, and the next VO can correct
+        both. Either way a rank-one positive term is added, so ``P`` stays positive semi-definite, and the
+        state itself is left alone.
+        """
+        every = {
+            SENSOR_WHEEL: self.params.scale_reset_after_wheel_rejections,
+            SENSOR_VO: self.params.scale_reset_after_vo_rejections,
+        }.get(record.name)
+        if every is None or record.consecutive_rejections % every != 0 or not self._scale_varies():
+            return
+        added = self.params.odometry_scale_sigma**2 - float(self.P[SCALE, SCALE])
+        if added <= 0.0:
+            return
+        direction = np.zeros(N_AUGMENTED)
+        direction[SCALE] = 1.0
+        if record.name == SENSOR_VO:
+            forward = self._R[:, 0]
+            direction[VELOCITY] = -(float(forward @ self._v) / float(self._x[SCALE])) * forward
+        self.P += added * np.outer(direction, direction)
+        self._scale_reopenings += 1
 
     def _scale_varies(self) -> bool:
         """Whether the odometry scale is estimated now: only while VO is arriving (see module notes)."""

@@ -39,6 +39,11 @@ class RoverEKFParams:
     scale_reset_after_wheel_rejections: int = 25
     """While VO is arriving, this many consecutive wheel rejections re-open the scale variance to at least
     ``odometry_scale_sigma²`` (the wheels disagree with VO: slip has changed faster than modelled)."""
+    scale_reset_after_vo_rejections: int = 3
+    """While VO is arriving, this many consecutive VO rejections re-open the scale variance to at least
+    ``odometry_scale_sigma²``, together with the velocity it implies (a scale pulled off by bad VO makes
+    every good VO look like an outlier). In a consistent filter three in a row at the 0.999 gate happen by
+    chance about once in 10⁹ updates; on bench_vo_drive's fused traverses 5 was too slow to unlock one drive."""
     wheel_speed_noise: float = 0.005
     """σ of the wheel-derived forward speed, m/s."""
     wheel_yaw_rate_noise: float = 0.01
@@ -101,13 +106,10 @@ class RoverEKFParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"RoverEKFParams.{name} must be non-negative and finite, got {value!r}")
-        if not (
-            isinstance(self.scale_reset_after_wheel_rejections, int) and self.scale_reset_after_wheel_rejections >= 1
-        ):
-            raise ValueError(
-                "RoverEKFParams.scale_reset_after_wheel_rejections must be a positive integer, "
-                f"got {self.scale_reset_after_wheel_rejections!r}"
-            )
+        for name in ("scale_reset_after_wheel_rejections", "scale_reset_after_vo_rejections"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"RoverEKFParams.{name} must be a positive integer, got {value!r}")
         for name in ("wheel_gate_probability", "vo_gate_probability", "accel_gate_probability"):
             value = getattr(self, name)
             if not 0.0 < value <= 1.0:

@@ -52,11 +52,17 @@ class VOParams:
     max_rotation_deg: float = 18.0
     check_3d3d: bool = True
     max_disparity_error_px: float = 1.0
-    # Monocular ground-plane fallback.
-    mono_max_range_heights: float = 8.0
-    mono_attitude_sigma_rad: float = 0.002
-    mono_vertical_sigma_m: float = 0.01
-    mono_height_sigma_fraction: float = 0.02
+    # Monocular ground-plane fallback (see components.visual_odometry.mono). The relief, slope and
+    # inflation values were tuned on bench/bench_vo_drive.py's rendered drives (default scenario relief).
+    mono_max_range_heights: float = 8.0  # features on ground up to this many camera heights away
+    mono_attitude_sigma_rad: float = 0.002  # relative tilt error of the two IMU attitudes
+    mono_vertical_sigma_m: float = 0.01  # prior on the vertical camera motion (fitted, well observed)
+    mono_height_sigma_fraction: float = 0.03  # camera height above the ground seen, relative (scales t)
+    mono_slope_sigma: float = 0.04  # prior on the ground slope ahead relative to the assumed plane
+    mono_ground_sigma_m: float = 0.05  # unmodelled relief at the rover, metres...
+    mono_ground_sigma_per_m: float = 0.25  # ...growing by this per metre of distance
+    mono_covariance_inflation: float = 2.5  # variance factor on the fit: correlated track errors
+    mono_max_relief_m: float = 0.2  # tracks implying ground further off the plane (beyond noise) are rocks
 
     def __post_init__(self) -> None:
         for item in fields(self):
@@ -90,6 +96,9 @@ class VOParams:
             "mono_attitude_sigma_rad",
             "mono_vertical_sigma_m",
             "mono_height_sigma_fraction",
+            "mono_slope_sigma",
+            "mono_covariance_inflation",
+            "mono_max_relief_m",
             "min_corner_distance_px",
         )
         for name in positive:

@@ -56,16 +56,30 @@ def robust_least_squares(
     huber_threshold: float,
     max_iterations: int,
     tolerance: float,
+    prior: Callable[[State], tuple[Array, Array]] | None = None,
+    information_tolerance: float = 0.0,
 ) -> FitOutcome[State]:
     """Minimise the Huber cost of ``evaluate(state) -> (residuals [N, 2], d residuals/d step [N, 2, k])``.
 
     ``retract(state, step)`` applies a k-vector step (for rotations, on the manifold). Converged means a
     step shorter than ``tolerance`` (or no further decrease of the cost) was reached within
-    ``max_iterations``.
+    ``max_iterations``. ``prior(state) -> (r [m], dr/d step [m, k])`` adds ``0.5 |r|^2`` to the cost, never
+    down-weighted: a Gaussian prior on weakly observed parameters, whitened to pixel units.
+    ``information_tolerance`` (px^2) also counts a step as converged when ``step^T H step`` (H the
+    Gauss-Newton information) is below it: a step far inside the parameters' uncertainty. Without it,
+    a weakly observed parameter whose Gauss-Newton curvature is poor can creep for many iterations.
     """
+
+    def total_cost(state: State, residuals: Array) -> float:
+        cost = huber_cost(residuals, huber_threshold)
+        if prior is not None:
+            r_prior, _ = prior(state)
+            cost += 0.5 * float(r_prior @ r_prior)
+        return cost
+
     state = initial
     residuals, jacobian = evaluate(state)
-    cost = huber_cost(residuals, huber_threshold)
+    cost = total_cost(state, residuals)
     damping = _INITIAL_DAMPING
     iterations = 0
     converged = False
@@ -74,18 +88,22 @@ def robust_least_squares(
         weights = huber_weights(residuals, huber_threshold)
         hessian = np.einsum("n,nik,nil->kl", weights, jacobian, jacobian)
         gradient = np.einsum("n,nik,ni->k", weights, jacobian, residuals)
+        if prior is not None:
+            r_prior, J_prior = prior(state)
+            hessian = hessian + J_prior.T @ J_prior
+            gradient = gradient + J_prior.T @ r_prior
         while True:
             damped = hessian + damping * np.diag(np.diag(hessian))
             try:
                 step = -np.linalg.solve(damped, gradient)
             except np.linalg.LinAlgError:
                 return FitOutcome(state, residuals, jacobian, weights, iterations, False)
-            if float(np.linalg.norm(step)) < tolerance:
+            if float(np.linalg.norm(step)) < tolerance or float(step @ hessian @ step) < information_tolerance:
                 converged = True
                 break
             candidate = retract(state, step)
             candidate_residuals, candidate_jacobian = evaluate(candidate)
-            candidate_cost = huber_cost(candidate_residuals, huber_threshold)
+            candidate_cost = total_cost(candidate, candidate_residuals)
             if np.isfinite(candidate_cost) and candidate_cost <= cost:
                 decrease = cost - candidate_cost
                 state, residuals, jacobian, cost = candidate, candidate_residuals, candidate_jacobian, candidate_cost
@@ -110,13 +128,20 @@ def within(residuals: Array, threshold: float) -> Array:
     return residuals[np.linalg.norm(residuals, axis=1) <= threshold]
 
 
-def fit_covariance(outcome: FitOutcome[State], min_sigma: float, noise_residuals: Array | None = None) -> Array | None:
+def fit_covariance(
+    outcome: FitOutcome[State],
+    min_sigma: float,
+    noise_residuals: Array | None = None,
+    prior_information: Array | None = None,
+) -> Array | None:
     """``sigma^2 (J^T W J)^-1`` at the solution, sigma^2 the residual variance (floored at ``min_sigma^2``).
 
     ``noise_residuals`` (default: the fit's own, Huber-weighted) sets sigma^2. Passing the residuals of all
     observations within the RANSAC threshold keeps sigma honest when an adaptive gate has trimmed the tail
-    of the fitted set, which would otherwise shrink the estimate. ``None`` when the information matrix
-    is (numerically) singular: the geometry does not determine every parameter.
+    of the fitted set, which would otherwise shrink the estimate. ``prior_information`` (k x k, inverse
+    state units squared) is a Gaussian prior's information added to the data's: ``(J^T W J / sigma^2 +
+    prior)^-1``. ``None`` when the information matrix is (numerically) singular: the geometry does not
+    determine every parameter.
     """
     weights, jacobian = outcome.weights, outcome.jacobian
     n_parameters = jacobian.shape[2]
@@ -127,10 +152,12 @@ def fit_covariance(outcome: FitOutcome[State], min_sigma: float, noise_residuals
         squares = float(np.sum(noise_residuals**2))
         dof = max(2 * len(noise_residuals) - n_parameters, 1)
     variance = max(squares / dof, min_sigma**2)
-    information = np.einsum("n,nik,nil->kl", weights, jacobian, jacobian)
+    information = np.einsum("n,nik,nil->kl", weights, jacobian, jacobian) / variance
+    if prior_information is not None:
+        information = information + prior_information
     if np.linalg.cond(information) > _MAX_CONDITION:
         return None
-    cov = variance * np.linalg.inv(information)
+    cov = np.linalg.inv(information)
     return np.asarray(0.5 * (cov + cov.T), dtype=np.float64)
 
 

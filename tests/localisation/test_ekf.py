@@ -256,3 +256,58 @@ def test_bad_input_raises():
         RoverEKFParams(camera_to_body_rotation=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 2.0)))
     with pytest.raises(ValueError, match="unit norm"):
         RoverEKF(initial=InitialState(quaternion=(1.0, 1.0, 0.0, 0.0)))
+
+
+def _replay_from_a_wrong_scale(drive, params, scale):
+    """Feed a drive (IMU, wheels, VO) into a filter that starts confidently at a wrong odometry scale."""
+    truth = drive.truth
+    initial = InitialState(
+        t=0.0, position=tuple(truth.position[0]), quaternion=tuple(truth.quaternion[0]), odometry_scale=scale
+    )
+    ekf = RoverEKF(params, initial)
+    vo_by_tick = {sample.tick: sample for sample in drive.vo}
+    accepted = []
+    wheel_index = 0
+    for i, tick in enumerate(drive.imu.tick):
+        t = float(drive.imu.t[i])
+        ekf.predict_imu(t, drive.imu.gyro[i], drive.imu.accel[i])
+        if tick % 2 == 0:
+            ekf.update_wheel_odometry(
+                t, float(drive.wheel.v_forward[wheel_index]), float(drive.wheel.yaw_rate[wheel_index])
+            )
+            wheel_index += 1
+        if tick == drive.vo_frame_ticks[0]:
+            ekf.mark_camera_frame(t)
+        elif tick in vo_by_tick:
+            s = vo_by_tick[tick]
+            accepted.append(ekf.update_visual_odometry(s.t, s.R, s.t_vec, s.cov, s.t_prev).accepted)
+    error = float(np.linalg.norm(ekf.state().position - truth.position[int(drive.imu.tick[-1])]))
+    return ekf.state(), accepted, error
+
+
+def test_repeated_vo_rejections_reopen_a_wrong_odometry_scale():
+    """A scale pulled 30 % off and held confidently (slow scale dynamics) makes every precise VO an outlier;
+    three rejections in a row re-open it (with the velocity it implies) and VO pulls it back."""
+    config = SimConfig(distance_m=8.0, vo_translation_sigma_m=0.001, vo_rotation_sigma_rad=0.0005)
+    drive = simulate_drive(config, np.random.default_rng(11))
+    tuning = {"vo_timeout_s": None, "odometry_scale_time_constant_s": 1e4, "initial_odometry_scale_sigma": 0.005}
+    locked, locked_accepted, locked_error = _replay_from_a_wrong_scale(
+        drive, ekf_params_for(config, scale_reset_after_vo_rejections=10**6, **tuning), 1.3
+    )
+    assert sum(locked_accepted) < 0.1 * len(locked_accepted)
+    assert locked.scale_reopenings == 0
+    assert locked_error > 0.6
+
+    recovered, accepted, error = _replay_from_a_wrong_scale(drive, ekf_params_for(config, **tuning), 1.3)
+    assert recovered.scale_reopenings >= 1
+    assert accepted.index(True) <= 10
+    assert sum(accepted) > 0.85 * len(accepted)
+    assert recovered.odometry_scale == pytest.approx(1.0, abs=0.02)
+    assert error < 0.3 and error < 0.5 * locked_error
+
+
+def test_scale_reopening_counts_must_be_positive_integers():
+    for name in ("scale_reset_after_vo_rejections", "scale_reset_after_wheel_rejections"):
+        for value in (0, 2.5, True):
+            with pytest.raises(ValueError, match=name):
+                RoverEKFParams(**{name: value})
