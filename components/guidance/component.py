@@ -32,8 +32,9 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
+from components.frames import wrap_angle
 from components.guidance.arcs import free_length_at, select_arc
-from components.guidance.geometry import RoverPose, wrap_angle
+from components.guidance.geometry import RoverPose
 from components.guidance.path import Path, PurePursuit, PursuitCommand, PursuitSettings, heading_error
 from components.guidance.planner import GridFrame, PlannerSettings, cost_grid, plan_path
 from components.modes.messages import ModeFunctions

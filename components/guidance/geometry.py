@@ -6,11 +6,6 @@ import math
 from dataclasses import dataclass
 
 
-def wrap_angle(angle: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def euler_from_quaternion(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
     """(roll, pitch, yaw) of a body-to-world quaternion (x, y, z, w), R = Rz(yaw) Ry(pitch) Rx(roll).
 

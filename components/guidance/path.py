@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from components.guidance.geometry import RoverPose, wrap_angle
+from components.frames import wrap_angle
+from components.guidance.geometry import RoverPose
 
 FloatArray = NDArray[np.float64]
 

@@ -52,6 +52,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from components.frames import body_from_camera
 from components.localisation.ekf import (
     REASON_ACCEPTED,
     REASON_GATE,
@@ -172,14 +173,6 @@ def ekf_params(params: LocaliserParams, *, vo_connected: bool) -> RoverEKFParams
 
 
 # -- geometry -----------------------------------------------------------------------------------------
-
-
-def body_from_camera(pitch_down_rad: float) -> FloatArray:
-    """Camera (x right, y down, z forward) to body (x fwd, y left, z up) for a forward camera tilted down."""
-    c, s = math.cos(pitch_down_rad), math.sin(pitch_down_rad)
-    z_axis = np.array([c, 0.0, -s])
-    x_axis = np.array([0.0, -1.0, 0.0])
-    return np.column_stack([x_axis, np.cross(z_axis, x_axis), z_axis])
 
 
 def navcam_positions(params: LocaliserParams) -> tuple[FloatArray, FloatArray]:

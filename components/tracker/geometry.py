@@ -135,8 +135,3 @@ def moved_about_centre(affine: Affine, patch_centre: tuple[float, float], dx: fl
     cx, cy = warp_point(affine, *patch_centre)
     step = centred_warp((cx + dx, cy + dy), rotation_scale(scale_ratio, dangle), (cx, cy))
     return compose(step, affine)
-
-
-def wrap_angle(angle: float) -> float:
-    """An angle folded into [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from components.frames import wrap_angle
 from components.tracker.geometry import (
     Affine,
     PatchGeometry,
@@ -40,7 +41,6 @@ from components.tracker.geometry import (
     warp_axes,
     warp_point,
     warp_pose,
-    wrap_angle,
 )
 from components.tracker.params import TrackerParams, TrackState
 from components.tracker.patches import (

@@ -32,6 +32,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from components.frames import body_from_camera, rotation_from_quaternion
 from components.visual_odometry.mono import mono_ground_vo
 from components.visual_odometry.result import VOParams, VOResult
 from components.visual_odometry.stereo import stereo_vo
@@ -99,28 +100,6 @@ def _as_field_type(name: str, value: bool | int | float) -> bool | int | float:
 
 
 # -- geometry ----------------------------------------------------------------------------------------
-
-
-def rotation_from_quaternion(q: tuple[float, float, float, float]) -> Array:
-    """Rotation matrix of a quaternion (x, y, z, w), normalised first; ValueError if it is zero."""
-    x, y, z, w = (float(c) for c in q)
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    if not norm > 1e-9 or not math.isfinite(norm):
-        raise ValueError(f"orientation: not a usable quaternion {q!r}")
-    x, y, z, w = x / norm, y / norm, z / norm, w / norm
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def body_from_camera(pitch_down_rad: float) -> Array:
-    """Camera (x right, y down, z forward) to body (x fwd, y left, z up) for a forward camera tilted down."""
-    c, s = math.cos(pitch_down_rad), math.sin(pitch_down_rad)
-    z_axis = np.array([c, 0.0, -s])
-    x_axis = np.array([0.0, -1.0, 0.0])
-    return np.column_stack([x_axis, np.cross(z_axis, x_axis), z_axis])
 
 
 def camera_position_body(params: VisualOdometryParams, side: str) -> Array:

@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from components.guidance.geometry import RoverPose, euler_from_quaternion, quaternion_from_yaw, wrap_angle
+from components.frames import wrap_angle
+from components.guidance.geometry import RoverPose, euler_from_quaternion, quaternion_from_yaw
 from components.guidance.path import Path, PurePursuit, PursuitSettings, pursuit_curvature
 
 

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from components.frames import body_from_camera
 from components.localisation import InitialState, RoverEKF, euler_from_quat, quat_from_euler
 from components.localisation.component import (
     FrameMark,
@@ -18,7 +19,6 @@ from components.localisation.component import (
     Localiser,
     VoItem,
     WheelItem,
-    body_from_camera,
     motion_in_reference_camera,
     navcam_positions,
     propagate_nominal,

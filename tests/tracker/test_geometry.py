@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from components.frames import wrap_angle
 from components.tracker.geometry import (
     Pose,
     anisotropy,
@@ -19,7 +20,6 @@ from components.tracker.geometry import (
     warp_axes,
     warp_point,
     warp_pose,
-    wrap_angle,
 )
 from components.tracker.synthetic import render_sequence
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from components.frames import body_from_camera, rotation_from_quaternion
 from components.visual_odometry import so3_log
 from components.visual_odometry.component import (
     MODE_OF_ONLY,
@@ -19,9 +20,7 @@ from components.visual_odometry.component import (
     AttitudeHistory,
     FramePairer,
     VisualOdometry,
-    body_from_camera,
     mono_geometry,
-    rotation_from_quaternion,
     vo_params,
 )
 from components.visual_odometry.geometry import Pose
