@@ -13,6 +13,7 @@ from typing import Any
 
 from fsw.msgs.foxglove import PoseInFrame
 from fsw.msgs.mission import FaultDetection, FaultStatus, MissionStatus, ModeChange, StopCommanded
+from fsw.msgs.nav import TargetTrack
 
 TRUTH_POSE = "/truth/pose"
 NAV_POSE = "/nav/pose"
@@ -21,6 +22,7 @@ FAULTS = "/sim/faults"
 DETECTIONS = "/fdir/detections"
 STOPS = "/fsw/stops"
 MISSION = "/sim/mission"
+TARGET = "/tracker/target"
 
 
 class MissionProbe:
@@ -35,6 +37,7 @@ class MissionProbe:
         self.faults: dict[str, dict[str, Any]] = {}
         self.detections: list[dict[str, Any]] = []
         self.mission: MissionStatus | None = None
+        self.target: TargetTrack | None = None
 
     def record(self, topic: str, msg: Any) -> None:
         if topic == TRUTH_POSE and isinstance(msg, PoseInFrame):
@@ -58,6 +61,8 @@ class MissionProbe:
                                     "fault_kind": msg.fault_kind, "response": msg.response, "cause": msg.cause})
         elif topic == MISSION and isinstance(msg, MissionStatus):
             self.mission = msg
+        elif topic == TARGET and isinstance(msg, TargetTrack):
+            self.target = msg
 
     def distance_m(self) -> float:
         xy = self.truth_xy
@@ -105,4 +110,14 @@ class MissionProbe:
             "faults_detected": self.faults_detected(),
             "detections": self.detections,
             "mode_timeline": self.modes,
+            "target_track": self._last_target_track(),
         }
+
+    def _last_target_track(self) -> dict[str, Any] | None:
+        """The science-target tracker's last word (state, box, range), or None if no tracker ran."""
+        track = self.target
+        if track is None:
+            return None
+        return {"t": track.header.stamp_ns * 1e-9, "ok": track.ok, "state": track.state,
+                "bbox": [round(v, 2) for v in track.bbox], "confidence": round(track.confidence, 4),
+                "range_m": round(track.range_m, 3) if math.isfinite(track.range_m) else None}

@@ -34,7 +34,7 @@ import msgspec
 
 import fsw
 from hil_sim.faults import Fault, FaultEntry, check_faults, located_message
-from hil_sim.terrain import TerrainConfig
+from hil_sim.terrain import Terrain, TerrainConfig
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 DEPLOYMENTS_DIR = Path(fsw.__file__).parent / "deployments"
@@ -281,6 +281,36 @@ def check_file(path: str | Path) -> str:
             f"{len(s.faults)} faults, deployment {s.deployment_path.stem}")
 
 
+def designated_ground_z(s: Scenario, run_seed: int) -> float:
+    """Height of the ground under the science target in the flight software's site frame (z = 0 at the
+    rover's start), as the operators know it from the stereo images in which they picked the target.
+
+    Without it the tracker aims at the rover's own ground height: on `target` the rock stands 0.27 m
+    higher, which puts the designation box on the ground in front of the rock and the tracker follows
+    that ground down the image."""
+    f = s.file
+    if f.target is None:
+        raise ValueError(f"{s.path}: no [target] to designate")
+    terrain = build_terrain(s, run_seed, with_target=False)
+    return float(terrain.height_at(f.target.x, f.target.y) - terrain.height_at(f.start.x, f.start.y))
+
+
+def build_terrain(s: Scenario, run_seed: int, *, with_target: bool = True) -> Terrain:
+    """The scenario's world: generated terrain, cleared around the start and the route, its placed rocks
+    and (unless `with_target` is False) the science target."""
+    f = s.file
+    terrain = Terrain(s.terrain_config(run_seed))
+    clear = f.world.clear_radius_m
+    if clear > 0:
+        for x, y in [(f.start.x, f.start.y), *s.route()]:
+            terrain.clear_area(x, y, clear)
+    for rock in f.world.rocks:
+        terrain.add_rock(rock.x, rock.y, rock.diameter_m, rock.height_m, albedo=rock.albedo)
+    if with_target and f.target is not None:
+        terrain.add_rock(f.target.x, f.target.y, f.target.diameter_m, f.target.height_m, albedo=f.target.albedo)
+    return terrain
+
+
 def prepare_run(name_or_path: str | Path, seed: int | None) -> PreparedRun:
     """Everything `fsw run --scenario` needs. Overrides go to the components named `sim` (the world) and
     `open_loop` (the driver); deployments that name them otherwise are free to ignore them."""
@@ -303,7 +333,8 @@ def prepare_run(name_or_path: str | Path, seed: int | None) -> PreparedRun:
                   **({"goal": [f.goal.x, f.goal.y, f.goal.tolerance_m]} if f.goal else {}),
                   **({"target": [f.target.x, f.target.y]} if f.target else {})},
         **({"tracker": {"target_xy": [f.target.x, f.target.y], "target_diameter_m": f.target.diameter_m,
-                        "target_height_m": f.target.height_m}} if f.target else {}),
+                        "target_height_m": f.target.height_m,
+                        "target_ground_z_m": designated_ground_z(s, run_seed)}} if f.target else {}),
     }
     return PreparedRun(s.name, run_seed, s.deployment_path, overrides, f.scenario.time_limit_s, s)
 
@@ -314,7 +345,9 @@ __all__ = [
     "PreparedRun",
     "Scenario",
     "ScenarioFile",
+    "build_terrain",
     "check_file",
+    "designated_ground_z",
     "list_scenarios",
     "load",
     "parse",

@@ -130,6 +130,8 @@ class LocaliserParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     imu_timeout_s: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 0.1
     wheel_timeout_s: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 0.5
     vo_timeout_s: Annotated[float, msgspec.Meta(ge=0.0, le=600.0)] = 5.0
+    uncertainty_min_distance_m: Annotated[float, msgspec.Meta(gt=0.0, le=1e4)] = 10.0
+    """`pos_std_pct` divides by at least this distance (so the start of a drive does not read as 100 %)."""
     """Seconds without data before a sensor is timed out (0: never). VO never times out when `vo` is not
     connected."""
     publish_tf: bool = True
@@ -357,6 +359,10 @@ class Localiser(Component):
     degraded = Telemetry(bool, doc="a sensor has timed out: the filter runs on what is left (prediction)")
     rejected_total = Telemetry(int, doc="measurements refused by the NIS gates so far, all sensors")
     yaw_deg = Telemetry(float, units="deg", doc="estimated heading, counter-clockwise from east")
+    distance_m = Telemetry(float, units="m", doc="horizontal path length of the estimate since the filter started")
+    pos_std_pct = Telemetry(float, units="%", doc="pos_std_m as a percentage of distance_m (at least "
+                            "uncertainty_min_distance_m): dead-reckoning uncertainty grows with distance, so a "
+                            "limit on it, unlike one in metres, does not stop every long traverse")
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
@@ -375,6 +381,8 @@ class Localiser(Component):
         self.next_attitude_ns = 0
         self.step_nis: float | None = None
         self.last_nis: dict[str, float] = {}
+        self.odometer = 0.0
+        self.odometer_xy: tuple[float, float] | None = None
         left, right = navcam_positions(params)
         R_cb = body_from_camera(math.radians(params.camera_pitch_down_deg)).T
         self.right_offset = R_cb @ (right - left)
@@ -586,6 +594,7 @@ class Localiser(Component):
         health = ekf.check_timeouts(max(horizon_ns, self.filter_ns) / _NS)
         self._report_health(ctx, health)
         filtered = ekf.state()
+        self._advance_odometer(filtered)
         p, q, v, _ = propagate_nominal(filtered, self.recent_imu, ekf.params.gravity_m_s2)
         if self.pose_every.due(ctx.time_ns):
             ctx.emit(self.pose, PoseInFrame(timestamp=Time.from_ns(ctx.time_ns), frame_id="world",
@@ -617,7 +626,10 @@ class Localiser(Component):
         slip = filtered.slip
         ctx.tlm(self.slip, min(max(float(slip.ratio), 0.0), 1.0) if slip.valid else 0.0)
         ctx.tlm(self.slip_valid, slip.valid)
-        ctx.tlm(self.pos_std_m, math.sqrt(max(float(P[0, 0] + P[1, 1]), 0.0)))
+        pos_std = math.sqrt(max(float(P[0, 0] + P[1, 1]), 0.0))
+        ctx.tlm(self.pos_std_m, pos_std)
+        ctx.tlm(self.distance_m, self.odometer)
+        ctx.tlm(self.pos_std_pct, 100.0 * pos_std / max(self.odometer, self.p.uncertainty_min_distance_m))
         if self.step_nis is not None:
             ctx.tlm(self.nis, self.step_nis)
         for sensor, channel in ((SENSOR_WHEEL, self.nis_wheel), (SENSOR_VO, self.nis_vo)):
@@ -627,6 +639,13 @@ class Localiser(Component):
         ctx.tlm(self.degraded, health.degraded)
         ctx.tlm(self.rejected_total, sum(s.rejected for s in filtered.sensors.values()))
         ctx.tlm(self.yaw_deg, math.degrees(euler_from_quat(q)[2]))
+
+    def _advance_odometer(self, filtered: FilterState) -> None:
+        """Add the horizontal move of the filtered position since the last step to the path length."""
+        x, y = float(filtered.position[0]), float(filtered.position[1])
+        if self.odometer_xy is not None:
+            self.odometer += math.hypot(x - self.odometer_xy[0], y - self.odometer_xy[1])
+        self.odometer_xy = (x, y)
 
     def _imu_age(self, ctx: StepContext) -> float:
         """Seconds since the newest IMU sample's stamp (since this component's first step before any)."""

@@ -212,6 +212,19 @@ def test_slip_telemetry_follows_the_slip_patch(slip_drive):
     assert np.all(slip[~valid] == 0.0)
 
 
+def test_distance_and_relative_uncertainty_follow_the_drive(slip_drive):
+    drive, h = slip_drive
+    times, distance = series(h, "distance_m")
+    _, pos_std = series(h, "pos_std_m")
+    _, pos_std_pct = series(h, "pos_std_pct")
+    true_distance = np.interp(times, drive.truth.t, drive.truth.distance)
+    assert np.all(np.diff(distance) >= 0.0)
+    assert distance[-1] == pytest.approx(true_distance[-1], rel=0.03)
+    expected = 100.0 * pos_std / np.maximum(distance, 10.0)
+    assert np.allclose(pos_std_pct, expected)
+    assert pos_std_pct[-1] < 5.0
+
+
 def test_nav_state_covariance_is_symmetric_positive_semidefinite(slip_drive):
     _, h = slip_drive
     states = h.outputs("state")
