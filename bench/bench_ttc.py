@@ -70,7 +70,7 @@ def warp_pair(image: Image, homography: NDArray[np.float64]) -> tuple[Image, Ima
     warped = cv2.warpPerspective(big, to_big @ homography @ np.linalg.inv(to_big), (2 * width, 2 * height),
                                  flags=cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REFLECT)
 
-    def down(frame: NDArray[np.integer] | NDArray[np.floating]) -> Image:
+    def down(frame: cv2.typing.MatLike) -> Image:
         small = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
         return np.asarray(np.clip(small, 0.0, 1.0), dtype=np.float32)
 
