@@ -1,0 +1,105 @@
+"""Closed-loop scenario statistics over seeds: goal reached, collisions, false stops, error, speed.
+
+Each (scenario, seed) is one `fsw run` (reused when its directory already holds a summary.json, so
+bench_loc_scenario.py can read the same runs), on a pool of worker processes. A *false stop* is a stop
+commanded by FDIR or the safeguard that no injected fault explains (the goal-reached stop of guidance
+is not one); collisions are the simulator's (rocks taller than the wheels can climb).
+
+Targets (issue #6): on rockfield, default and long over at least 10 seeds, no collision, at most one
+false stop per 100 m, goal reached; the whole stack at least 20x faster than real time.
+
+Run: ``.venv/bin/python bench/bench_scenarios.py --scenarios rockfield default long --seeds 10
+--workers 2 --out /tmp/bench_scenarios``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class RunResult:
+    scenario: str
+    seed: int
+    summary: dict[str, Any]
+
+    @property
+    def false_stops(self) -> list[dict[str, Any]]:
+        faults = self.summary["faults_injected"]
+        return [s for s in self.summary["stops"]
+                if not s["reason"].startswith("goal_reached") and not any(f["start_s"] <= s["t"] for f in faults
+                                                                            if _fault_may_stop(f["kind"]))]
+
+
+def _fault_may_stop(kind: str) -> bool:
+    """Injected faults whose right answer is a stop (a stereo-camera failure is answered by degrading)."""
+    return kind not in {"stereo_camera_failure"}
+
+
+def run_dir(out: Path, scenario: str, seed: int) -> Path:
+    return out / f"{scenario}-{seed}"
+
+
+def run_one(out: Path, scenario: str, seed: int) -> RunResult:
+    """`fsw run` of (scenario, seed) unless its summary exists, then its summary."""
+    directory = run_dir(out, scenario, seed)
+    summary_path = directory / "summary.json"
+    if not summary_path.exists():
+        completed = subprocess.run([sys.executable, "-m", "fsw.cli", "run", "--scenario", scenario, "--seed", str(seed),
+                                    "--out", str(directory), "--no-progress"], capture_output=True, text=True)
+        if completed.returncode != 0 or not summary_path.exists():
+            raise RuntimeError(f"fsw run --scenario {scenario} --seed {seed} failed "
+                               f"(exit {completed.returncode}): {completed.stderr.strip()[-400:]}")
+    return RunResult(scenario, seed, json.loads(summary_path.read_text()))
+
+
+def scenario_seed(scenario: str) -> int:
+    from hil_sim import scenario as scenarios
+
+    return scenarios.load(scenario).file.scenario.seed
+
+
+def print_table(results: list[RunResult]) -> None:
+    print(f"{'scenario':<10} {'runs':>4} {'goal':>5} {'collisions':>10} {'false stops':>11} {'per 100 m':>9} "
+          f"{'error % median':>14} {'worst':>6} {'distance m':>10} {'x realtime':>10}")
+    for scenario in dict.fromkeys(r.scenario for r in results):
+        rows = [r for r in results if r.scenario == scenario]
+        distance = sum(r.summary["distance_m"] for r in rows)
+        false_stops = sum(len(r.false_stops) for r in rows)
+        errors = [r.summary["position_error_pct"] for r in rows if r.summary["position_error_pct"] is not None]
+        print(f"{scenario:<10} {len(rows):>4} {sum(r.summary['goal_reached'] for r in rows):>5} "
+              f"{sum(r.summary['collisions'] for r in rows):>10} {false_stops:>11} "
+              f"{100.0 * false_stops / max(distance, 1e-9):>9.2f} {statistics.median(errors):>14.2f} "
+              f"{max(errors):>6.2f} {distance / len(rows):>10.1f} "
+              f"{statistics.median(r.summary['realtime_factor'] for r in rows):>10.2f}")
+    for r in results:
+        for stop in r.false_stops:
+            print(f"  false stop: {r.scenario} seed {r.seed} at {stop['t']:.1f} s: {stop['reason'][:160]}")
+        if not r.summary["goal_reached"]:
+            print(f"  goal not reached: {r.scenario} seed {r.seed}: {r.summary['outcome']}, "
+                  f"{r.summary['goal_distance_m']} m from the goal")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", nargs="+", default=["rockfield", "default", "long"])
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per scenario, from the scenario's own")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path("/tmp/bench_scenarios"))
+    args = parser.parse_args()
+    jobs = [(s, scenario_seed(s) + k) for s in args.scenarios for k in range(args.seeds)]
+    with ThreadPoolExecutor(max_workers=args.workers) as pool:
+        results = list(pool.map(lambda job: run_one(args.out, *job), jobs))
+    print_table(results)
+
+
+if __name__ == "__main__":
+    main()
