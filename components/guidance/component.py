@@ -87,6 +87,9 @@ class GuidanceParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     turn_exit_deg: Degrees = 10.0
     slowdown_distance_m: Annotated[float, msgspec.Meta(ge=0.0, le=20.0)] = 1.0
     waypoint_tolerance_m: Positive = 0.3
+    goal_arrival_fraction: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.3
+    """Inside the goal tolerance, drive on until this fraction of it or the closest approach (the distance
+    grows again), so that a pose error up to the rest of the tolerance still ends inside it."""
     subgoal_radius_m: Positive = 2.0
     stop_range_m: Annotated[float, msgspec.Meta(gt=0.0, lt=2.0)] = 1.8
     target_timeout_s: Positive = 1.0
@@ -188,6 +191,7 @@ class Guidance(Component):
         self.status = "waiting_pose"
         self.latched = ""
         self.hazard_since = -math.inf
+        self.goal_distance_before = math.inf
         self.evade_phase = ""
         self.evade_dir = 1.0
         self.evade_yaw0 = 0.0
@@ -455,7 +459,9 @@ class Guidance(Component):
             return False
         tolerance = self.goal[2] if self.goal is not None else self.p.waypoint_tolerance_m
         distance = math.hypot(goal[0] - pose.x, goal[1] - pose.y)
-        if distance <= tolerance:
+        closest = distance > self.goal_distance_before
+        self.goal_distance_before = distance
+        if distance <= self.p.goal_arrival_fraction * tolerance or (distance <= tolerance and closest):
             self._stop_for(ctx, "goal_reached", f"goal reached: {distance:.2f} m from ({goal[0]:.2f}, {goal[1]:.2f})")
             return True
         return False

@@ -22,7 +22,9 @@ and an accelerometer bias (or tilt error) explain the same data, so a freely var
 drags the velocity with it (an EKF on the bilinear ``c·v`` even drifts systematically there). So ``c`` is
 estimated, and gets process noise, only while VO is arriving (``odometry_scale_vo_window_s``); otherwise
 it is held at its last value and treated as known, exactly like a plain wheel-odometry filter (its
-variance is kept for when VO returns, and is not folded into the wheel noise).
+variance is not folded into the wheel noise). When VO returns, or arrives for the first time, the scale
+first gets the variance its Gauss-Markov model gained over the gap, along the velocity and position it
+implies, so that VO can correct what the held scale got wrong instead of being refused by the gate.
 
 Why the wheel yaw-rate row does not estimate the odometry scale: its Jacobian with respect to ``c`` is the
 measured gyro rate, which is noisy; regressing on a noisy regressor biases ``c`` low (errors-in-variables),
@@ -434,6 +436,8 @@ class RoverEKF:
         if self._clone_t is None or abs(self._clone_t - t_prev) > self.params.vo_frame_time_tolerance_s:
             self._clone_current_frame(t)
             return self._skip(record, REASON_NO_REFERENCE, 6)
+        if not self._scale_varies():
+            self._catch_up_scale_variance(t - t_prev)
         # Only a measurement that reaches the gate makes the scale observable (stale ones say nothing).
         self._last_vo_time = max(self._last_vo_time, t)
 
@@ -575,6 +579,35 @@ class RoverEKF:
             direction[VELOCITY] = -(float(forward @ self._v) / float(self._x[SCALE])) * forward
         self.P += added * np.outer(direction, direction)
         self._scale_reopenings += 1
+
+    def _catch_up_scale_variance(self, frame_interval: float) -> None:
+        """VO is back after a gap (or here for the first time): give the held scale the variance its
+        Gauss-Markov model would have gained while nobody could observe it.
+
+        While held, the scale kept its variance although the real slip went on changing; the wheels
+        measure ``c·v``, so the velocity was off along ``δv_forward = -(v_forward / c) δc`` all along, and
+        the position since the cloned frame by that times the frame interval. The variance is added along
+        that direction (rank one, ``P`` stays positive semi-definite), so this VO, which sees the error,
+        is weighed against an honest prediction instead of being refused by the gate, and re-fits ``c``.
+        On hil_sim's `default` start (a 17 deg downhill skid of -18 % before the first VO) the first
+        three VO were refused and 0.13 m were lost at a claimed 0.03 m.
+        """
+        if not self._scale_enabled:
+            return
+        p = self.params
+        gap = self.t - max(self._last_vo_time, self._start_time)
+        kept = math.exp(-2.0 * max(gap, 0.0) / p.odometry_scale_time_constant_s)
+        current = float(self.P[SCALE, SCALE])
+        added = current * kept + p.odometry_scale_sigma**2 * (1.0 - kept) - current
+        if added <= 0.0:
+            return
+        forward = self._R[:, 0]
+        velocity_per_scale = -(float(forward @ self._v) / float(self._x[SCALE])) * forward
+        direction = np.zeros(N_AUGMENTED)
+        direction[SCALE] = 1.0
+        direction[VELOCITY] = velocity_per_scale
+        direction[POSITION] = velocity_per_scale * frame_interval
+        self.P += added * np.outer(direction, direction)
 
     def _scale_varies(self) -> bool:
         """Whether the odometry scale is estimated now: only while VO is arriving (see module notes)."""

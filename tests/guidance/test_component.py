@@ -42,6 +42,18 @@ def test_reaches_the_goal_along_the_waypoints(unicycle: Any, close_loop: Any) ->
     assert len(path.entities[0].lines[0].points) == 4
 
 
+@pytest.mark.parametrize("fraction", [0.5, 1.0])
+def test_arrival_drives_into_the_tolerance_until_its_fraction(unicycle: Any, close_loop: Any, fraction: float) -> None:
+    """With a 1 m tolerance the rover stops on entering it (fraction 1) or drives on to half of it."""
+    h = guidance(goal=[11.0, 0.0, 1.0], goal_arrival_fraction=fraction)
+    close_loop(h, unicycle, 110.0)
+    assert h.telemetry("state")[-1] == "goal_reached"
+    final = math.hypot(unicycle.x - 11.0, unicycle.y)
+    assert final <= fraction * 1.0 + 0.05
+    if fraction == 1.0:
+        assert final > 0.8
+
+
 def test_fdir_stop_is_obeyed_in_the_same_step_and_held_until_cleared(unicycle: Any, close_loop: Any) -> None:
     h = guidance()
     close_loop(h, unicycle, 3.0)

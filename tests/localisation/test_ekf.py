@@ -19,7 +19,7 @@ from components.localisation import (
     RoverEKFParams,
     quat_from_euler,
 )
-from components.localisation.simulate import SimConfig, ekf_params_for, run_filter, simulate_drive
+from components.localisation.simulate import SimConfig, SlipPatch, ekf_params_for, run_filter, simulate_drive
 
 G = MARS_GRAVITY_M_S2
 LEVEL_AT_REST = np.array([0.0, 0.0, G])
@@ -311,3 +311,49 @@ def test_scale_reopening_counts_must_be_positive_integers():
         for value in (0, 2.5, True):
             with pytest.raises(ValueError, match=name):
                 RoverEKFParams(**{name: value})
+
+
+def _first_vo_after(drive, params, first_vo_t):
+    """Replay IMU and wheels from the start but VO only from ``first_vo_t`` on (the camera comes late);
+    returns the filter and the results of the VO updates that reached it."""
+    truth = drive.truth
+    ekf = RoverEKF(params, InitialState(t=0.0, position=tuple(truth.position[0]),
+                                        quaternion=tuple(truth.quaternion[0])))
+    frames = {int(tick) for tick in drive.vo_frame_ticks}
+    vo_by_tick = {sample.tick: sample for sample in drive.vo}
+    results, marked, wheel_index = [], False, 0
+    for i, tick in enumerate(drive.imu.tick):
+        t = float(drive.imu.t[i])
+        ekf.predict_imu(t, drive.imu.gyro[i], drive.imu.accel[i])
+        if tick % 2 == 0:
+            ekf.update_wheel_odometry(t, float(drive.wheel.v_forward[wheel_index]),
+                                      float(drive.wheel.yaw_rate[wheel_index]))
+            wheel_index += 1
+        if t < first_vo_t or tick not in frames:
+            continue
+        if not marked:
+            ekf.mark_camera_frame(t)
+            marked = True
+        elif tick in vo_by_tick:
+            s = vo_by_tick[tick]
+            results.append(ekf.update_visual_odometry(s.t, s.R, s.t_vec, s.cov, s.t_prev))
+    return ekf, results
+
+
+def test_vo_arriving_late_meets_a_scale_uncertainty_grown_over_the_gap():
+    """Wheels slipping 25 % from the start and VO only after 8 s: the held scale has been wrong all along.
+    Its variance catches up with what the Gauss-Markov model gains over the gap, so the first VO is fused
+    (not refused by the gate) and re-fits the scale; with a scale held for ever (tau huge) it is refused."""
+    config = SimConfig(distance_m=4.0, slip_patches=(SlipPatch(0.0, 10.0, 0.25),),
+                       vo_translation_sigma_m=0.001, vo_rotation_sigma_rad=0.0005)
+    drive = simulate_drive(config, np.random.default_rng(5))
+    params = ekf_params_for(config, vo_timeout_s=None, scale_reset_after_vo_rejections=10**6)
+    ekf, results = _first_vo_after(drive, params, 8.0)
+    assert results and results[0].accepted, results[0].nis
+    assert sum(r.accepted for r in results) >= len(results) - 1
+    assert ekf.state().odometry_scale == pytest.approx(1.0 / 0.75, abs=0.05)
+
+    frozen = ekf_params_for(config, vo_timeout_s=None, scale_reset_after_vo_rejections=10**6,
+                            odometry_scale_time_constant_s=1e9)
+    _, held = _first_vo_after(drive, frozen, 8.0)
+    assert not held[0].accepted and held[0].reason == REASON_GATE
