@@ -1,19 +1,29 @@
 """Zenoh across processes on 127.0.0.1: our bus beside raw zenoh, measured in the same run.
 
 - one-way latency of a 64 B payload (half the round trip through an echo process), median;
-- a 1 MB image across processes (one way = round trip minus the small reply's one-way time).
+- a 1 MB image across processes, one way (round trip minus the small reply's one-way time), median:
+  raw zenoh putting bytes (zenoh's own SHM transport optimisation), raw zenoh putting a buffer of its
+  shared-memory provider, and our bus (typed `Image`, codec, explicit SHM above 64 KiB; and without);
+- with `--sil SECONDS`: the SIL `default` scenario in one process and split over three processes
+  (fsw/deployments/sil_split.toml; with `--can` also sil_split_can.toml, CAN over udp_multicast in a
+  network namespace), realtime factor of each (median over `--repeats`) and the ratios.
 
-Run: .venv/bin/python bench/bench_zenoh.py
+Run: .venv/bin/python bench/bench_zenoh.py [--sil 20 --repeats 3 [--can]]
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -23,6 +33,9 @@ from fsw.examples import Sample
 from fsw.msgs.sensors import Image
 
 ROUNDS = 2000
+IMAGE_ROUNDS = 200
+IMAGE_BYTES = 1 << 20
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_port() -> int:
@@ -44,68 +57,153 @@ def echo_bus(port: int) -> None:
     time.sleep(3600)
 
 
-def rtts(send: object, wait: threading.Event, rounds: int) -> list[float]:
-    out = []
-    for _ in range(rounds):
-        wait.clear()
-        t0 = time.perf_counter()
-        send()  # type: ignore[operator]
-        if not wait.wait(2.0):
-            raise RuntimeError("no echo")
-        out.append(time.perf_counter() - t0)
-    return out
+class Link:
+    """One side of a ping-pong with an echo process: sends, and an event set when the echo comes back."""
+
+    def __init__(self, name: str, child: subprocess.Popen[bytes], got: threading.Event,
+                 sends: dict[str, Callable[[], None]], close: Callable[[], None]) -> None:
+        self.name = name
+        self.child = child
+        self.got = got
+        self.sends = sends
+        self.close_session = close
+        self.rtts: dict[str, list[float]] = {kind: [] for kind in sends}
+
+    def measure(self, kind: str, rounds: int) -> None:
+        send = self.sends[kind]
+        for _ in range(rounds):
+            self.got.clear()
+            t0 = time.perf_counter()
+            send()
+            if not self.got.wait(2.0):
+                raise RuntimeError(f"{self.name}: no echo")
+            self.rtts[kind].append(time.perf_counter() - t0)
+
+    def warm_up(self) -> None:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            self.got.clear()
+            self.sends["small"]()
+            if self.got.wait(0.2):
+                for kind in self.sends:
+                    self.measure(kind, 3)
+                self.rtts = {kind: [] for kind in self.sends}
+                return
+        raise RuntimeError(f"{self.name}: echo process did not answer within 20 s")
+
+    def median(self, kind: str) -> float:
+        return statistics.median(self.rtts[kind])
+
+    def close(self) -> None:
+        self.child.kill()
+        self.child.wait()
+        self.close_session()
 
 
-def measure_raw(port: int) -> float:
+def raw_link() -> Link:
+    """Raw zenoh: 64 B, 1 MB as bytes (zenoh's SHM transport optimisation), 1 MB in an SHM provider buffer."""
+    port = free_port()
     session = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
     got = threading.Event()
     session.declare_subscriber("bench/pong", lambda s: got.set())
-    child = subprocess.Popen([sys.executable, __file__, "echo-raw", str(port)])
-    try:
-        pub = session.declare_publisher("bench/ping")
-        payload = bytes(64)
-        deadline = time.time() + 20
-        while time.time() < deadline:
-            got.clear()
-            pub.put(payload)
-            if got.wait(0.2):
-                break
-        samples = rtts(lambda: pub.put(payload), got, ROUNDS)
-    finally:
-        child.kill()
-        session.close()
-    return statistics.median(samples) / 2
+    child = subprocess.Popen([sys.executable, __file__, "echo-raw", str(port)], cwd=ROOT)
+    pub = session.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK)
+    small, image = bytes(64), bytes(IMAGE_BYTES)
+    provider = zenoh.shm.ShmProvider.default_backend(16 << 20)
+    policy = zenoh.shm.BlockOn(zenoh.shm.GarbageCollect())
+
+    def put_shm() -> None:
+        buf = provider.alloc(IMAGE_BYTES, policy=policy)
+        buf[:] = image
+        pub.put(buf)
+
+    return Link("raw zenoh", child, got, {"small": lambda: pub.put(small), "image": lambda: pub.put(image),
+                                          "image_shm": put_shm}, session.close)
 
 
-def measure_bus(port: int) -> tuple[float, float]:
-    bus = ZenohBus(rover_id="bench", listen=[f"tcp/127.0.0.1:{port}"])
+def bus_link(shm_threshold: int) -> Link:
+    """Our bus: a 64 B `Sample`, a 1 MB `Image`."""
+    port = free_port()
+    bus = ZenohBus(rover_id="bench", listen=[f"tcp/127.0.0.1:{port}"], shm_threshold_bytes=shm_threshold)
     got = threading.Event()
     bus.tap(lambda topic, msg: got.set() if topic == "/pong" else None)
-    child = subprocess.Popen([sys.executable, __file__, "echo-bus", str(port)])
+    child = subprocess.Popen([sys.executable, __file__, "echo-bus", str(port)], cwd=ROOT)
+    small = Sample(value=1.0)
+    image = Image(width=1024, height=1024, data=np.zeros((1024, 1024), np.uint8))
+    return Link("our bus", child, got, {"small": lambda: bus.publish("/ping", small),
+                                        "image": lambda: bus.publish("/image", image)}, bus.close)
+
+
+def measure_latencies(blocks: int = 10) -> dict[str, float]:
+    """One-way times, median over `blocks` interleaved blocks of each link (load drifts hit all alike)."""
+    links = {"raw": raw_link(), "ours": bus_link(64 << 10), "ours_no_shm": bus_link(1 << 40)}
     try:
-        small = Sample(value=1.0)
-        deadline = time.time() + 20
-        while time.time() < deadline:
-            got.clear()
-            bus.publish("/ping", small)
-            if got.wait(0.2):
-                break
-        one_way = statistics.median(rtts(lambda: bus.publish("/ping", small), got, ROUNDS)) / 2
-        image = Image(width=1024, height=1024, data=np.zeros((1024, 1024), np.uint8))
-        image_rtt = statistics.median(rtts(lambda: bus.publish("/image", image), got, 200))
+        for link in links.values():
+            link.warm_up()
+        for _ in range(blocks):
+            for link in links.values():
+                for kind in link.sends:
+                    link.measure(kind, ROUNDS // blocks if kind == "small" else IMAGE_ROUNDS // blocks)
     finally:
-        child.kill()
-        bus.close()
-    return one_way, image_rtt - one_way
+        for link in links.values():
+            link.close()
+    out: dict[str, float] = {}
+    for name, link in links.items():
+        small = link.median("small") / 2
+        out[f"{name}_small"] = small
+        for kind in link.sends:
+            if kind != "small":
+                out[f"{name}_{kind}"] = link.median(kind) - small
+    return out
+
+
+def sil_run(variant: str, seconds: float, out: Path) -> float:
+    """Realtime factor of one SIL `default` run: `single` (one process), `split` (sil_split.toml) or
+    `split_can` (sil_split_can.toml, in a network namespace). For a split, the clock leader's own figure
+    (start-up of the processes excluded)."""
+    scenario = ["--scenario", "default", "--duration", str(seconds), "--out", str(out)]
+    if variant == "single":
+        cmd = [sys.executable, "-m", "fsw.cli", "run", *scenario, "--no-progress"]
+        summary = out / "summary.json"
+    else:
+        netns = ["--netns"] if variant == "split_can" else []
+        cmd = [sys.executable, "-m", "fsw.node", *netns, "--deployment", f"sil_{variant}", *scenario]
+        summary = out / "sim" / "summary.json"
+    subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+    return float(json.loads(summary.read_text())["realtime_factor"])
+
+
+def bench_sil(seconds: float, repeats: int, variants: list[str]) -> None:
+    factors: dict[str, list[float]] = {v: [] for v in variants}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            for variant in variants:
+                factors[variant].append(sil_run(variant, seconds, Path(tmp) / f"{variant}{i}"))
+    single = statistics.median(factors["single"])
+    print(f"SIL default, {seconds:g} s simulated, realtime factor (median of {repeats}): one process x{single:.2f} "
+          f"{factors['single']}")
+    for variant in variants[1:]:
+        median = statistics.median(factors[variant])
+        print(f"  {variant} (3 processes): x{median:.2f} {factors[variant]}, "
+              f"ratio to one process {median / single:.2f}")
 
 
 def main() -> None:
-    raw = measure_raw(free_port())
-    ours, image = measure_bus(free_port())
-    print(f"zenoh across processes, 64 B one-way: raw zenoh {raw * 1e6:.0f} us, our bus (typed message, codec) "
-          f"{ours * 1e6:.0f} us, ratio {ours / raw:.2f} (target <= 1.3)")
-    print(f"1 MB image across processes (our bus, SHM transport optimisation): {image * 1e3:.2f} ms one-way "
-          f"(target <= 1 ms)")
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sil", type=float, default=0.0, help="also run the SIL split vs single (sim seconds)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--can", action="store_true",
+                        help="with --sil: also the split with CAN over udp_multicast (needs unshare -rn)")
+    args = parser.parse_args()
+    t = measure_latencies()
+    print(f"zenoh across processes, 64 B one-way: raw zenoh {t['raw_small'] * 1e6:.0f} us, our bus (typed message, "
+          f"codec) {t['ours_small'] * 1e6:.0f} us, ratio {t['ours_small'] / t['raw_small']:.2f} (target <= 1.3)")
+    print(f"1 MB across processes, one-way: raw zenoh bytes {t['raw_image'] * 1e3:.2f} ms, raw zenoh SHM buffer "
+          f"{t['raw_image_shm'] * 1e3:.2f} ms; our bus Image {t['ours_image'] * 1e3:.2f} ms with SHM buffers "
+          f"(ratio {t['ours_image'] / t['raw_image']:.2f} vs raw bytes, {t['ours_image'] / t['raw_image_shm']:.2f} "
+          f"vs raw SHM), {t['ours_no_shm_image'] * 1e3:.2f} ms without (target <= 1 ms)")
+    if args.sil > 0:
+        bench_sil(args.sil, args.repeats, ["single", "split", *(["split_can"] if args.can else [])])
 
 
 if __name__ == "__main__":

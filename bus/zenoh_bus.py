@@ -2,17 +2,23 @@
 
 Keys are `rover/<id>/<topic>`. Safe defaults: peer mode, listening on loopback only, multicast scouting
 off (a zenoh peer otherwise listens on every interface and announces itself); peers find each other by
-`connect` endpoints and gossip. Large payloads travel through zenoh's shared-memory transport
-optimisation. Local subscribers are served in-process without copying; zenoh subscribers take only
-remote samples, decode them (MessagePack + the type named in the attachment), and a malformed sample is
-counted in `decode_errors` and dropped — it never takes the receiver down.
+`connect` endpoints and gossip. Payloads of `shm_threshold_bytes` or more (images) are written straight
+into a zenoh shared-memory buffer, so a peer on the same host maps them instead of receiving a copy over
+TCP (zenoh falls back to the network for peers elsewhere). Local subscribers are served in-process
+without copying; remote samples are decoded once (MessagePack + the type named in the attachment) and
+handed to the subscriptions of their topic and to every tap; a malformed sample is counted in
+`decode_errors` and dropped — it never takes the receiver down.
+
+For lock-step across processes (fsw.lockstep) the bus counts messages sent per topic and received per
+(sender, topic), tells listeners when remote samples arrive, and can hold remote samples of chosen
+topics back until `release_held` (the scheduler's command and fault intake, see fsw.node).
 """
 
 from __future__ import annotations
 
 import json
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import zenoh
@@ -22,11 +28,12 @@ from fsw.messages import MessageDecodeError, decode, encode, type_name
 from fsw.telemetry_file import TelemetryFileError, message_type
 
 ALIVE_PREFIX = "@alive"
+DEFAULT_SHM_THRESHOLD = 64 << 10
 
 
 def make_config(*, mode: str = "peer", listen: list[str] | None = None, connect: list[str] | None = None,
                 multicast_scouting: bool = False, lease_ms: int = 1000, shm: bool = True,
-                shm_pool_bytes: int = 64 << 20) -> zenoh.Config:
+                shm_pool_bytes: int = 16 << 20) -> zenoh.Config:
     """A zenoh config with this project's safe defaults (values are JSON5 strings)."""
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode must be peer, client or router, got {mode!r}")
@@ -46,24 +53,77 @@ def make_config(*, mode: str = "peer", listen: list[str] | None = None, connect:
     return conf
 
 
+class ShmWriter:
+    """Puts large payloads into buffers of a zenoh shared-memory pool (one copy, no TCP for local peers).
+
+    The pool is mapped on the first large payload (that takes milliseconds, once); a payload that does
+    not fit (the pool is full of buffers peers still hold) is sent the ordinary way and counted. Where
+    the pool cannot be created at all (no POSIX shared memory, e.g. in some namespaces), every payload
+    goes the ordinary way and `unavailable` says why.
+    """
+
+    def __init__(self, pool_bytes: int) -> None:
+        if pool_bytes < 1 << 20:
+            raise ValueError(f"shared-memory pool must be at least 1 MiB, got {pool_bytes} bytes")
+        self.pool_bytes = pool_bytes
+        self.sent = 0
+        self.fallbacks = 0
+        self.unavailable = ""
+        self._provider: Any = None
+        self._policy = zenoh.shm.GarbageCollect()
+
+    def payload(self, data: bytes) -> Any:
+        """A shared-memory buffer holding `data`, or `data` itself when the pool has no room."""
+        if self.unavailable:
+            self.fallbacks += 1
+            return data
+        if self._provider is None:
+            try:
+                self._provider = zenoh.shm.ShmProvider.default_backend(self.pool_bytes)
+            except zenoh.ZError as exc:
+                self.unavailable = str(exc)
+                self.fallbacks += 1
+                return data
+        try:
+            buf = self._provider.alloc(len(data), policy=self._policy)
+        except zenoh.ZError:
+            self.fallbacks += 1
+            return data
+        buf[:] = data
+        self.sent += 1
+        return buf
+
+
 class ZenohBus(Bus):
     """A bus whose topics are zenoh keys under `rover/<rover_id>/`."""
 
     def __init__(self, *, rover_id: str = "rover0", mode: str = "peer", listen: list[str] | None = None,
                  connect: list[str] | None = None, multicast_scouting: bool = False, lease_ms: int = 1000,
-                 shm: bool = True, node: str = "", announce_now: bool = True) -> None:
+                 shm: bool = True, shm_pool_bytes: int = 16 << 20,
+                 shm_threshold_bytes: int = DEFAULT_SHM_THRESHOLD, tap_remote: bool = True, node: str = "",
+                 announce_now: bool = True) -> None:
         super().__init__()
+        if shm_threshold_bytes < 1:
+            raise ValueError(f"zenoh shm_threshold_bytes must be >= 1, got {shm_threshold_bytes}")
         self.rover_id = rover_id
         self.prefix = f"rover/{rover_id}"
         self.session = zenoh.open(make_config(mode=mode, listen=listen, connect=connect,
-                                              multicast_scouting=multicast_scouting, lease_ms=lease_ms, shm=shm))
+                                              multicast_scouting=multicast_scouting, lease_ms=lease_ms, shm=shm,
+                                              shm_pool_bytes=shm_pool_bytes))
+        self.shm = ShmWriter(shm_pool_bytes) if shm else None
+        self.shm_threshold_bytes = shm_threshold_bytes
+        self.tap_remote = tap_remote
         self._by_topic: dict[str, list[Subscription]] = {}
         self._zsubs: dict[str, Any] = {}
+        self._remote_topics: set[str] = set()
         self._publishers: dict[str, Any] = {}
         self._taps: list[Tap] = []
         self._tap_sub: Any = None
         self._lock = threading.RLock()
         self._types: dict[str, type] = {}
+        self._arrival_listeners: list[Callable[[], None]] = []
+        self._held_topics: frozenset[str] = frozenset()
+        self._held: list[tuple[str, Any]] = []
         self.node = node
         self.sent_by_topic: dict[str, int] = {}
         self.received_from: dict[tuple[str, str], int] = {}
@@ -89,6 +149,8 @@ class ZenohBus(Bus):
         """Locators this session listens on (to give to peers' `connect`)."""
         return [str(loc) for loc in self.session.info.locators()] if hasattr(self.session.info, "locators") else []
 
+    # -- publishing ------------------------------------------------------------------------------------
+
     def publish(self, topic: str, msg: Any) -> None:
         if self.closed:
             raise BusClosed(f"publish on {topic}: bus is closed")
@@ -104,67 +166,107 @@ class ZenohBus(Bus):
                                                        congestion_control=zenoh.CongestionControl.BLOCK)
             self._publishers[topic] = publisher
         self.sent_by_topic[topic] = self.sent_by_topic.get(topic, 0) + 1
-        publisher.put(encode(msg), attachment=f"{type_name(type(msg))}|{self.node}")
+        data = encode(msg)
+        payload = self.shm.payload(data) if self.shm is not None and len(data) >= self.shm_threshold_bytes else data
+        publisher.put(payload, attachment=f"{type_name(type(msg))}|{self.node}")
 
-    def _decode(self, sample: zenoh.Sample) -> tuple[str, Any] | None:
-        topic = str(sample.key_expr)[len(self.prefix):]
+    # -- receiving -------------------------------------------------------------------------------------
+
+    def _decode(self, topic: str, sample: zenoh.Sample, type_name_: str) -> Any | None:
         try:
-            name = sample.attachment.to_string().partition("|")[0] if sample.attachment is not None else ""
-            cls = self._types.get(name)
+            cls = self._types.get(type_name_)
             if cls is None:
-                cls = message_type(name)
-                self._types[name] = cls
-            return topic, decode(sample.payload.to_bytes(), cls, where=topic)
-        except (MessageDecodeError, TelemetryFileError, ValueError, UnicodeDecodeError) as exc:
+                cls = message_type(type_name_)
+                self._types[type_name_] = cls
+            return decode(sample.payload.to_bytes(), cls, where=topic)
+        except (MessageDecodeError, TelemetryFileError, ValueError) as exc:
             self.decode_errors += 1
             self.last_decode_error = f"{topic}: {exc}"
             return None
 
-    def _remote_handler(self, subs: list[Subscription]) -> Callable[[zenoh.Sample], None]:
-        def handle(sample: zenoh.Sample) -> None:
-            decoded = self._decode(sample)
-            if decoded is None:
-                return
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """One remote sample: decode it once, then subscriptions (or the held list), counts, taps, listeners."""
+        topic = str(sample.key_expr)[len(self.prefix):]
+        try:
+            attachment = sample.attachment.to_string() if sample.attachment is not None else ""
+        except ValueError as exc:
+            self.decode_errors += 1
+            self.last_decode_error = f"{topic}: attachment: {exc}"
+            return
+        type_name_, _, sender = attachment.partition("|")
+        msg = self._decode(topic, sample, type_name_)
+        if msg is None:
+            return
+        with self._lock:
             self.received_remote += 1
-            for sub in list(subs):
-                sub.push(decoded[1])
-            sender = sample.attachment.to_string().partition("|")[2] if sample.attachment is not None else ""
-            key = (sender, decoded[0])
+            if topic in self._held_topics:
+                self._held.append((topic, msg))
+            else:
+                for sub in self._by_topic.get(topic, ()):
+                    sub.push(msg)
+            key = (sender, topic)
             self.received_from[key] = self.received_from.get(key, 0) + 1
-
-        return handle
+            for tap in self._taps:
+                tap(topic, msg)
+        for listener in self._arrival_listeners:
+            listener()
 
     def subscribe(self, topic: str, *, depth: int = 10, policy: str = KEEP_LATEST, name: str = "") -> Subscription:
         if self.closed:
             raise BusClosed(f"subscribe to {topic}: bus is closed")
         sub = Subscription(topic, depth, policy, name)
-        subs = self._by_topic.setdefault(topic, [])
-        subs.append(sub)
-        self.subscriptions.append(sub)
-        if topic not in self._zsubs:
-            self._zsubs[topic] = self.session.declare_subscriber(self.key(topic), self._remote_handler(subs),
-                                                                 allowed_origin=zenoh.Locality.REMOTE)
+        with self._lock:
+            self._by_topic.setdefault(topic, []).append(sub)
+            self.subscriptions.append(sub)
+            self._remote_topics.add(topic)
+            if self._tap_sub is None and topic not in self._zsubs:
+                self._zsubs[topic] = self.session.declare_subscriber(self.key(topic), self._on_sample,
+                                                                     allowed_origin=zenoh.Locality.REMOTE)
         return sub
+
+    def tap(self, callback: Tap) -> None:
+        """Every message: local ones as published, remote ones as they arrive.
+
+        With a tap, one wildcard zenoh subscriber serves the taps and every subscription (each remote
+        sample is decoded once); the per-topic subscribers are dropped. With `tap_remote=False` the taps
+        see only the remote samples of subscribed topics, and this process is not sent the others.
+        """
+        with self._lock:
+            self._taps.append(callback)
+            if self._tap_sub is not None or not self.tap_remote:
+                return
+            self._tap_sub = self.session.declare_subscriber(f"{self.prefix}/**", self._on_sample,
+                                                            allowed_origin=zenoh.Locality.REMOTE)
+            zsubs, self._zsubs = self._zsubs, {}
+        for zsub in zsubs.values():
+            zsub.undeclare()
+
+    # -- lock-step support -----------------------------------------------------------------------------
 
     def delivered(self, sender: str, sent_by_topic: dict[str, int]) -> bool:
         """Has every message `sender` says it published, on the topics this bus subscribes to, arrived?"""
         return all(self.received_from.get((sender, topic), 0) >= count
-                   for topic, count in sent_by_topic.items() if topic in self._zsubs)
+                   for topic, count in sent_by_topic.items() if topic in self._remote_topics)
 
-    def tap(self, callback: Tap) -> None:
+    def add_arrival_listener(self, listener: Callable[[], None]) -> None:
+        """Call `listener()` (in a zenoh thread) after each remote sample has been delivered and counted."""
+        self._arrival_listeners.append(listener)
+
+    def hold_remote(self, topics: Iterable[str]) -> None:
+        """Keep remote samples of `topics` from their subscriptions until `release_held` (counted on arrival)."""
         with self._lock:
-            self._taps.append(callback)
-        if self._tap_sub is None:
-            def handle(sample: zenoh.Sample) -> None:
-                decoded = self._decode(sample)
-                if decoded is None:
-                    return
-                with self._lock:
-                    for tap in self._taps:
-                        tap(*decoded)
+            self._held_topics = frozenset(topics)
 
-            self._tap_sub = self.session.declare_subscriber(f"{self.prefix}/**", handle,
-                                                            allowed_origin=zenoh.Locality.REMOTE)
+    def release_held(self) -> int:
+        """Deliver the held samples to their subscriptions, oldest first; returns how many."""
+        with self._lock:
+            held, self._held = self._held, []
+            for topic, msg in held:
+                for sub in self._by_topic.get(topic, ()):
+                    sub.push(msg)
+        return len(held)
+
+    # -- liveliness and closing ------------------------------------------------------------------------
 
     def watch_liveliness(self, on_change: Callable[[str, bool], None]) -> Any:
         """Call `on_change(node, alive)` when a node's liveliness token appears or disappears."""

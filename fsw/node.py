@@ -3,24 +3,49 @@
 Parts with components step lock-step on the distributed clock (the `clock_leader` part leads); a part
 without components is a passive ground station: it records everything, reports nodes that die or hang
 (zenoh liveliness, lease <= 1 s), and writes the run's summary when the leader stops.
+
+So that a split run gives what one process gives: a follower holds the scheduler's intake (commands,
+fault injection) back one tick, as one process takes in tick k+1 what the simulator sent in tick k; a
+hardware-side part does not open the fault-injection test port (it targets flight components); CAN
+gateways of different parts may share a channel only over `udp_multicast` (python-can's virtual bus
+exists inside one process), only between the clock leader and one follower, and only in a network
+namespace with nothing but loopback: their frames are then counted and released in lock-step
+(fsw.lockstep.CanLedger).
+
+`python -m fsw.node --deployment FILE [--scenario S] [--duration D] --out DIR [--netns]` starts every
+part in its own `fsw node` process (`--netns`: all inside a new network namespace with only loopback
+and a multicast route on it) and waits for them (`launch_parts`).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
+import socket
+import subprocess
+import sys
 import threading
 import time
+from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import can
+import msgspec
+
+from bus.can.gateway import CanGateway, CanGatewayParams
 from bus.zenoh_bus import ZenohBus
 from fsw import deployment as deployment_mod
 from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError, resolve_deployment
 from fsw.deployment import Deployment
-from fsw.lockstep import GO_TOPIC, STOP_TICK, LockstepClock, LockstepTimeout
+from fsw.lockstep import GO_TOPIC, STOP_TICK, CanLedger, LockstepClock, LockstepTimeout
 from fsw.msgs.core import ClockTick
 from fsw.runtime import System, write_summary
+from fsw.scheduler import COMMAND_TOPIC, FAULT_PORT_TOPIC
+
+INTAKE_TOPICS = (COMMAND_TOPIC, FAULT_PORT_TOPIC)
+"""Topics the scheduler takes before a tick's rate groups run: a follower holds them back one tick."""
 
 
 def load_for_node(args: argparse.Namespace) -> tuple[Deployment, str, int, float]:
@@ -41,19 +66,114 @@ def load_for_node(args: argparse.Namespace) -> tuple[Deployment, str, int, float
 
 
 def make_bus(dep: Deployment, part: str) -> ZenohBus:
+    """The part's zenoh session: the leader listens on the deployment's endpoint, the others connect.
+
+    Only a recording or passive part is sent every topic; a stepping part receives the topics it
+    subscribes to (its summary covers what it sees, the ground's is the run's).
+    """
     opts = dict(dep.spec.bus.options)
     endpoint = opts.pop("endpoint", "tcp/127.0.0.1:7447")
     leader = next((p.name for p in dep.spec.parts if p.clock_leader), "")
     listen = [endpoint] if part == leader else ["tcp/127.0.0.1:0"]
     connect = [] if part == leader else [endpoint]
-    return ZenohBus(listen=listen, connect=connect, node=part, announce_now=False, **opts)
+    entry = dep.part(part)
+    tap_remote = entry.record or not entry.components
+    return ZenohBus(listen=listen, connect=connect, node=part, announce_now=False, tap_remote=tap_remote, **opts)
+
+
+def can_channel_key(p: CanGatewayParams) -> str:
+    """The ledger key of a gateway's channel (also its key in the clock messages' counts)."""
+    return f"can:{p.channel}:{p.udp_port}" if p.interface == "udp_multicast" else f"{p.interface}:{p.channel}"
+
+
+def shared_can_channels(dep: Deployment) -> dict[str, list[tuple[str, str]]]:
+    """CAN channels used by gateways of more than one part: key -> [(part, gateway)], checked.
+
+    Raises UsageError for a virtual or SocketCAN channel across processes, two gateways of one part on
+    a multicast channel, or a multicast channel not between the clock leader and exactly one follower.
+    """
+    part_of = {name: p.name for p in dep.spec.parts for name in p.components}
+    leader = next((p.name for p in dep.spec.parts if p.clock_leader), "")
+    users: dict[str, list[tuple[str, str]]] = defaultdict(list)
+    kinds: dict[str, str] = {}
+    for plan in dep.plans:
+        if issubclass(plan.cls, CanGateway) and plan.entry.name in part_of:
+            assert isinstance(plan.params, CanGatewayParams)
+            key = can_channel_key(plan.params)
+            users[key].append((part_of[plan.entry.name], plan.entry.name))
+            kinds[key] = plan.params.interface
+    shared: dict[str, list[tuple[str, str]]] = {}
+    for key, where in users.items():
+        parts = sorted({part for part, _ in where})
+        names = ", ".join(f"{gw} (part {part})" for part, gw in where)
+        if kinds[key] != "udp_multicast":
+            if len(parts) > 1:
+                raise UsageError(f"{dep.source}: CAN gateways {names} share {kinds[key]} channel {key!r} across "
+                                 f"processes; python-can's {kinds[key]} bus cannot be lock-stepped across "
+                                 f"processes: use interface 'udp_multicast' or put them in one part")
+            continue
+        if len(parts) != len(where):
+            raise UsageError(f"{dep.source}: CAN gateways {names}: two gateways of one part on multicast channel "
+                             f"{key!r} would race; use the virtual interface inside one process")
+        if len(parts) > 1 and (len(parts) != 2 or leader not in parts):
+            raise UsageError(f"{dep.source}: CAN gateways {names} on {key!r}: a multicast channel across parts "
+                             f"must join the clock leader ({leader or 'none'}) and one follower")
+        if len(parts) > 1:
+            shared[key] = where
+    return shared
+
+
+def loopback_only() -> bool:
+    """Is this network namespace's only interface loopback (so multicast cannot leave the host)?"""
+    return [name for _, name in socket.if_nameindex()] == ["lo"]
+
+
+def install_can_ledgers(dep: Deployment, part: str) -> list[CanLedger]:
+    """Ledgers for this part's gateways on channels shared with another part, wired into CanGateway.
+
+    CAN over UDP multicast is refused outside a network namespace that has only loopback.
+    """
+    ledgers = {key: CanLedger(key) for key, where in shared_can_channels(dep).items()
+               if any(p == part for p, _ in where)}
+    if ledgers and not loopback_only():
+        raise UsageError(f"{dep.source}: part {part!r} shares CAN over udp_multicast ({', '.join(ledgers)}); "
+                         f"run it only in a network namespace with nothing but loopback "
+                         f"(python -m fsw.node --netns ...), so no multicast reaches the host network")
+
+    def wrap(bus: can.BusABC, params: CanGatewayParams) -> can.BusABC:
+        ledger = ledgers.get(can_channel_key(params))
+        return ledger.attach(bus) if ledger is not None else bus
+
+    CanGateway.bus_wrapper = wrap if ledgers else None
+    return list(ledgers.values())
+
+
+def hardware_side(dep: Deployment, part: str) -> bool:
+    """Does the part hold only hardware-side components (the simulator, CAN gateways in role hardware)?"""
+    names = set(dep.part(part).components)
+    plans = [plan for plan in dep.plans if plan.entry.name in names]
+    return bool(plans) and all(
+        plan.cls.hardware or (isinstance(plan.params, CanGatewayParams) and plan.params.role == "hardware")
+        for plan in plans)
+
+
+def for_part(dep: Deployment, part: str) -> Deployment:
+    """The deployment as one part runs it: the scheduler's fault-injection test port, which targets
+    flight components, is closed in a hardware-side part (it would report every such fault as aimed at
+    an unknown component, where one process would not)."""
+    sched = dep.spec.scheduler
+    if not sched.allow_fault_injection or not hardware_side(dep, part):
+        return dep
+    spec = msgspec.structs.replace(dep.spec, scheduler=msgspec.structs.replace(sched, allow_fault_injection=False))
+    return dataclasses.replace(dep, spec=spec)
 
 
 class PeerWatch:
     """Liveliness of the other parts: who is up, and a log of losses with their times."""
 
-    def __init__(self, bus: ZenohBus, expected: set[str], clock: Any = time.monotonic) -> None:
+    def __init__(self, bus: ZenohBus, expected: set[str], clock: Any = time.monotonic, own: str = "") -> None:
         self.expected = expected
+        self.own = own
         self.on_lost: list[Any] = []
         self.alive: set[str] = set()
         self.lost: list[tuple[str, float]] = []
@@ -62,6 +182,8 @@ class PeerWatch:
         self._sub = bus.watch_liveliness(self._changed)
 
     def _changed(self, node: str, up: bool) -> None:
+        if node == self.own:
+            return
         with self._cond:
             if up:
                 self.alive.add(node)
@@ -81,21 +203,26 @@ class PeerWatch:
 def main(args: argparse.Namespace) -> int:
     dep, label, seed, duration = load_for_node(args)
     part = dep.part(args.part)
+    ledgers = install_can_ledgers(dep, part.name)
     bus = make_bus(dep, part.name)
     others = {p.name for p in dep.spec.parts if p.name != part.name}
-    watch = PeerWatch(bus, others)
+    watch = PeerWatch(bus, others, own=part.name)
     out = Path(args.out) if args.out else None
     if not part.components:
         return _ground(dep, part.name, bus, watch, out, label, seed)
     stepping = [p.name for p in dep.spec.parts if p.components]
     leader = next(p.name for p in dep.spec.parts if p.clock_leader)
+    is_leader = part.name == leader
     period = round(1e9 / dep.spec.scheduler.base_rate_hz)
     system_box: list[System] = []
-    clock = LockstepClock(bus, name=part.name, leader=part.name == leader,
-                          followers=[n for n in stepping if n != leader] if part.name == leader else [],
-                          period_ns=period, on_stop=lambda why: system_box[0].scheduler.request_stop(why))
-    system = System(dep, seed=seed, out_dir=out, bus=bus, clock=clock, components=part.components,
-                    record=part.record, label=label)
+    if not is_leader:
+        bus.hold_remote(INTAKE_TOPICS)
+    clock = LockstepClock(bus, name=part.name, leader=is_leader,
+                          followers=[n for n in stepping if n != leader] if is_leader else [],
+                          period_ns=period, on_stop=lambda why: system_box[0].scheduler.request_stop(why),
+                          ledgers=ledgers, before_done=None if is_leader else bus.release_held)
+    system = System(for_part(dep, part.name), seed=seed, out_dir=out, bus=bus, clock=clock,
+                    components=part.components, record=part.record, label=label)
     system_box.append(system)
     peers_stepping = set(stepping) - {part.name}
     watch.on_lost.append(lambda node: clock.abort(f"part '{node}' lost") if node in peers_stepping else None)
@@ -117,10 +244,18 @@ def main(args: argparse.Namespace) -> int:
         code = EXIT_FAILED
     finally:
         summary = system.summary()
+        summary["lockstep"] = {"waited_s": round(clock.waited_s, 3),
+                               "can_frames": {c.key: {"sent": c.sent, "received": c.peer_received,
+                                                      "echoes_dropped": c.echoes_dropped,
+                                                      "unreadable": c.unreadable} for c in ledgers},
+                               "shm_payloads": bus.shm.sent if bus.shm else 0}
         system.close()
     if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
         write_summary(summary, out)
-    print(f"part {part.name}: {system.scheduler.tick} ticks, stop: {system.scheduler.stop_reason or 'duration'}")
+    print(f"part {part.name}: {system.scheduler.tick} ticks in {summary['wall_time_s']} s wall "
+          f"(x{summary['realtime_factor']}), waited {clock.waited_s:.2f} s for peers, "
+          f"stop: {system.scheduler.stop_reason or 'duration'}", flush=True)
     return code
 
 
@@ -154,3 +289,65 @@ def _ground(dep: Deployment, name: str, bus: ZenohBus, watch: PeerWatch, out: Pa
         write_summary(summary, out)
         print(f"telemetry: {out / 'telemetry.mcap'}\nsummary:   {out / 'summary.json'}")
     return EXIT_OK if stopped.is_set() else EXIT_FAILED
+
+
+def launch_parts(deployment: str, out: Path, *, scenario: str | None = None, seed: int | None = None,
+                 duration: float | None = None, timeout_s: float = 900.0) -> dict[str, int]:
+    """Run every part of a split deployment in its own `fsw node` process; part -> exit code.
+
+    Passive parts start first and the clock leader last; part NAME writes to `out/NAME` (its log to
+    `out/NAME.log`).
+    """
+    dep = deployment_mod.load(resolve_deployment(deployment))
+    order = sorted(dep.spec.parts, key=lambda p: (bool(p.components), p.clock_leader))
+    out.mkdir(parents=True, exist_ok=True)
+    extra = [*(["--scenario", scenario] if scenario else []), *(["--seed", str(seed)] if seed is not None else []),
+             *(["--duration", str(duration)] if duration is not None else [])]
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    for part in order:
+        log = (out / f"{part.name}.log").open("wb")
+        procs[part.name] = subprocess.Popen(
+            [sys.executable, "-m", "fsw.cli", "node", "--deployment", str(resolve_deployment(deployment)),
+             "--part", part.name, "--out", str(out / part.name), *extra], stdout=log, stderr=subprocess.STDOUT)
+        log.close()
+    deadline = time.monotonic() + timeout_s
+    codes: dict[str, int] = {}
+    try:
+        for name, proc in procs.items():
+            codes[name] = proc.wait(timeout=max(1.0, deadline - time.monotonic()))
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return codes
+
+
+def _launch_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="python -m fsw.node",
+                                     description="run every part of a split deployment, one process each")
+    parser.add_argument("--deployment", required=True)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--scenario", default=None)
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--duration", type=float, default=None)
+    parser.add_argument("--netns", action="store_true",
+                        help="run in a new network namespace with only loopback (for CAN over udp_multicast)")
+    args = parser.parse_args(argv)
+    if args.netns and not loopback_only():
+        return subprocess.call(["unshare", "-rn", sys.executable, "-m", "fsw.node", *argv])
+    if args.netns:
+        subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
+        subprocess.run(["ip", "route", "add", "224.0.0.0/4", "dev", "lo"], check=True)
+    out = Path(args.out)
+    start = time.perf_counter()
+    codes = launch_parts(args.deployment, out, scenario=args.scenario, seed=args.seed, duration=args.duration)
+    wall = time.perf_counter() - start
+    for name, code in codes.items():
+        print(f"part {name}: exit {code}, log {out / (name + '.log')}")
+    print(f"all parts done in {wall:.1f} s wall")
+    return EXIT_OK if all(code == 0 for code in codes.values()) else EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(_launch_main(sys.argv[1:]))

@@ -20,7 +20,8 @@ from __future__ import annotations
 import ipaddress
 import weakref
 from collections import Counter, deque
-from typing import Annotated, Any, Literal
+from collections.abc import Callable
+from typing import Annotated, Any, ClassVar, Literal
 
 import can
 import msgspec
@@ -80,6 +81,10 @@ class CanGateway(Component):
     """
 
     params_type = CanGatewayParams
+    bus_wrapper: ClassVar[Callable[[can.BusABC, CanGatewayParams], can.BusABC] | None] = None
+    """Wraps every python-can bus a gateway opens (None: used as opened). Process-wide; set only by
+    `fsw node`, which counts and releases frames shared with another process in lock-step
+    (fsw.lockstep.CanLedger)."""
 
     wheels_in = Input(WheelEncoders, required=False, depth=8, overflow=Overflow.KEEP_ALL,
                       doc="hardware role: encoder samples to send")
@@ -199,6 +204,8 @@ class CanGateway(Component):
         except (can.CanError, OSError) as exc:
             raise can.CanInitializationError(
                 f"CAN gateway {self.name}: cannot open {p.interface} channel {p.channel!r}: {exc}") from exc
+        if CanGateway.bus_wrapper is not None:
+            bus = CanGateway.bus_wrapper(bus, p)
         self._bus = bus
         self._finalizer = weakref.finalize(self, bus.shutdown)
         self._opened_with = (p.interface, p.channel, p.udp_port)
