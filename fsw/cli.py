@@ -159,9 +159,15 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--no-progress", action="store_true")
     campaign.set_defaults(func=_delegate("fsw.campaign"))
 
-    node = sub.add_parser("node", help="run one part of a split deployment in this process")
+    node = sub.add_parser("node", help="run one part of a split deployment in this process, or all of them")
     node.add_argument("--deployment", required=True)
-    node.add_argument("--part", required=True)
+    which = node.add_mutually_exclusive_group(required=True)
+    which.add_argument("--part", help="the part to run in this process")
+    which.add_argument("--all", action="store_true",
+                       help="run every part, one process each (parts write to OUT/<part>; the ground part "
+                            "writes the telemetry and summary)")
+    node.add_argument("--netns", action="store_true",
+                      help="with --all: in a new network namespace with only loopback (CAN over udp_multicast)")
     node.add_argument("--scenario", default=None)
     node.add_argument("--seed", type=int, default=None)
     node.add_argument("--out", default=None)

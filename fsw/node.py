@@ -201,6 +201,8 @@ class PeerWatch:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.all:
+        return launch_all(args)
     dep, label, seed, duration = load_for_node(args)
     part = dep.part(args.part)
     ledgers = install_can_ledgers(dep, part.name)
@@ -333,8 +335,18 @@ def _launch_main(argv: list[str]) -> int:
     parser.add_argument("--duration", type=float, default=None)
     parser.add_argument("--netns", action="store_true",
                         help="run in a new network namespace with only loopback (for CAN over udp_multicast)")
-    args = parser.parse_args(argv)
+    return launch_all(parser.parse_args(argv))
+
+
+def launch_all(args: argparse.Namespace) -> int:
+    """`fsw node --all`: every part in its own process (inside a loopback-only namespace with --netns)."""
+    if args.out is None:
+        raise UsageError("fsw node --all: --out DIR is required (each part writes to DIR/<part>)")
     if args.netns and not loopback_only():
+        argv = ["--deployment", args.deployment, "--out", str(args.out), "--netns",
+                *(["--scenario", args.scenario] if args.scenario else []),
+                *(["--seed", str(args.seed)] if args.seed is not None else []),
+                *(["--duration", str(args.duration)] if args.duration is not None else [])]
         return subprocess.call(["unshare", "-rn", sys.executable, "-m", "fsw.node", *argv])
     if args.netns:
         subprocess.run(["ip", "link", "set", "lo", "up"], check=True)

@@ -86,3 +86,20 @@ def test_killed_flight_process_is_reported_within_a_second(tmp_path):
     ground.wait(timeout=30)
     tf = TelemetryFile(tmp_path / "ground" / "telemetry.mcap")
     assert sum(1 for _ in tf.iter_messages(topics={"/counter/count"})) > 100
+
+
+def test_fsw_node_all_launches_every_part_and_the_ground_records(tmp_path):
+    dep = split_deployment(tmp_path, 2.0)
+    out = tmp_path / "all"
+    assert main(["node", "--deployment", str(dep), "--all", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir() if p.suffix == ".log"} == {"ground.log", "flight.log", "hw.log"}
+    recorded = outputs(out / "ground" / "telemetry.mcap")
+    assert len(recorded["/counter/count"]) == 200
+
+
+def test_fsw_node_needs_a_part_or_all(tmp_path, capsys):
+    dep = split_deployment(tmp_path, 1.0)
+    with pytest.raises(SystemExit):
+        main(["node", "--deployment", str(dep)])
+    assert main(["node", "--deployment", str(dep), "--all"]) == 2
+    assert "--out DIR is required" in capsys.readouterr().err
