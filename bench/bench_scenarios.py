@@ -2,8 +2,9 @@
 
 Each (scenario, seed) is one `fsw run` (reused when its directory already holds a summary.json, so
 bench_loc_scenario.py can read the same runs), on a pool of worker processes. A *false stop* is a stop
-commanded by FDIR or the safeguard that no injected fault explains (the goal-reached stop of guidance
-is not one); collisions are the simulator's (rocks taller than the wheels can climb).
+that nothing real explains: not the goal, not an injected fault whose answer is a stop, and (for the
+safeguard's hazard stops) no rock of 0.2 m or more within 3 m ahead of the true pose near the path;
+collisions are the simulator's (rocks taller than the wheels can climb, 0.28 m).
 
 Targets (issue #6): on rockfield, default and long over at least 10 seeds, no collision, at most one
 false stop per 100 m, goal reached; the whole stack at least 20x faster than real time.
@@ -16,13 +17,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import subprocess
 import sys
+from bisect import bisect_right
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+HAZARD_HEIGHT_M = 0.2
+"""A rock this tall (the rover climbs 0.28 m) justifies a hazard stop when it is ahead, near the path."""
+AHEAD_M = 3.0
+CORRIDOR_HALF_WIDTH_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -30,18 +38,51 @@ class RunResult:
     scenario: str
     seed: int
     summary: dict[str, Any]
+    justified: tuple[bool, ...]
+    """Per stop in summary["stops"]: whether something real explains it."""
 
     @property
     def false_stops(self) -> list[dict[str, Any]]:
-        faults = self.summary["faults_injected"]
-        return [s for s in self.summary["stops"]
-                if not s["reason"].startswith("goal_reached") and not any(f["start_s"] <= s["t"] for f in faults
-                                                                            if _fault_may_stop(f["kind"]))]
+        return [stop for stop, ok in zip(self.summary["stops"], self.justified, strict=True) if not ok]
 
 
 def _fault_may_stop(kind: str) -> bool:
     """Injected faults whose right answer is a stop (a stereo-camera failure is answered by degrading)."""
     return kind not in {"stereo_camera_failure"}
+
+
+def justified_stops(summary: dict[str, Any], mcap: Path) -> tuple[bool, ...]:
+    """Which stops something real explains: the goal, an injected fault that calls for a stop, or (for a
+    hazard stop) a rock of at least HAZARD_HEIGHT_M within AHEAD_M ahead of the true pose, near the path."""
+    stops = summary["stops"]
+    if not stops:
+        return ()
+    from fsw.msgs.foxglove import PoseInFrame, SceneUpdate
+    from fsw.telemetry_file import TelemetryFile
+
+    rocks: list[tuple[float, float, float]] = []
+    poses: list[tuple[int, float, float, float]] = []
+    for _topic, _t, msg in TelemetryFile(mcap).iter_messages(["/truth/rocks", "/truth/pose"]):
+        if isinstance(msg, SceneUpdate):
+            rocks += [(e.pose.position.x, e.pose.position.y, 0.5 * e.size.x) for entity in msg.entities
+                      for e in entity.spheres if e.size.z >= HAZARD_HEIGHT_M]
+        elif isinstance(msg, PoseInFrame):
+            q = msg.pose.orientation
+            yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+            poses.append((msg.header.stamp_ns, msg.pose.position.x, msg.pose.position.y, yaw))
+    stamps = [p[0] for p in poses]
+    out = []
+    for stop in stops:
+        if stop["reason"].startswith(("goal_reached", "target_reached")) or any(
+                f["start_s"] <= stop["t"] and _fault_may_stop(f["kind"]) for f in summary["faults_injected"]):
+            out.append(True)
+            continue
+        _, x, y, yaw = poses[max(bisect_right(stamps, round(stop["t"] * 1e9)) - 1, 0)]
+        ahead = [(math.cos(yaw) * (rx - x) + math.sin(yaw) * (ry - y),
+                  -math.sin(yaw) * (rx - x) + math.cos(yaw) * (ry - y), r) for rx, ry, r in rocks]
+        out.append(stop["source"] != "fdir" and any(0.0 < a < AHEAD_M + r and abs(b) < CORRIDOR_HALF_WIDTH_M + r
+                                                    for a, b, r in ahead))
+    return tuple(out)
 
 
 def run_dir(out: Path, scenario: str, seed: int) -> Path:
@@ -58,7 +99,8 @@ def run_one(out: Path, scenario: str, seed: int) -> RunResult:
         if completed.returncode != 0 or not summary_path.exists():
             raise RuntimeError(f"fsw run --scenario {scenario} --seed {seed} failed "
                                f"(exit {completed.returncode}): {completed.stderr.strip()[-400:]}")
-    return RunResult(scenario, seed, json.loads(summary_path.read_text()))
+    summary = json.loads(summary_path.read_text())
+    return RunResult(scenario, seed, summary, justified_stops(summary, directory / "telemetry.mcap"))
 
 
 def scenario_seed(scenario: str) -> int:

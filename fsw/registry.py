@@ -18,6 +18,7 @@ BUILTIN_COMPONENTS: dict[str, str] = {
     "example.threshold": "fsw.examples:ThresholdMonitor",
     "example.image_source": "fsw.examples:ImageSource",
     "fdir.manager": "fdir.component:FdirManager",
+    "fdir.imu_monitor": "fdir.imu_monitor:ImuConsistencyMonitor",
     "camera.monitor": "components.camera.component:CameraMonitor",
     "can.gateway": "bus.can.gateway:CanGateway",
     "sim.world": "hil_sim.simulator:Simulator",

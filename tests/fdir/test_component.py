@@ -22,7 +22,7 @@ from fsw.testing import ComponentHarness
 
 NOMINAL = {
     "guidance": {"tilt_deg": 3.0, "cross_track_m": 0.1},
-    "loc": {"slip": 0.05, "pos_std_m": 0.2, "nis": 2.0, "imu_age_s": 0.01},
+    "loc": {"slip": 0.05, "pos_std_m": 0.2, "pos_std_pct": 1.0, "nis": 2.0, "imu_age_s": 0.01},
     "safeguard": {"ttc_s": math.inf},
     "camera": {"left_ok": True, "right_ok": True, "left_frozen": False, "right_frozen": False},
     "can": {"bus_ok": True, "rx_age_s": 0.01, "stalled_wheels": 0},
@@ -81,6 +81,17 @@ def test_tilt_stops_the_rover_in_the_same_step_as_the_breaching_sample():
     assert trip_events and trip_events[0].args["actionpoint"] == "tilt_stop"
     assert "guidance.tilt_deg=31.0" in trip_events[0].args["cause"]
     assert h.events("fdir_escalate")[0].args["response"] == "stop"
+
+
+@pytest.mark.parametrize(("pos_std_m", "pos_std_pct", "stops"), [(1.5, 1.2, False), (0.8, 8.0, False),
+                                                                (1.5, 4.0, True)])
+def test_localisation_is_lost_only_over_1_m_and_over_3_percent_of_the_distance(pos_std_m, pos_std_pct, stops):
+    """A long traverse at 1.2 % of 125 m (1.5 m) is not lost; 1.5 m after 37 m (4 %) is."""
+    h = harness()
+    run_nominal(h, 10, loc={"pos_std_m": pos_std_m, "pos_std_pct": pos_std_pct})
+    assert bool(h.outputs("stops")) is stops
+    if stops:
+        assert "localisation_stop" in h.outputs("stops")[0].reason
 
 
 def test_stop_waits_for_ground_then_clear_by_command():
