@@ -7,7 +7,8 @@ terrain, and the same pairs with a naive Numba ray march measured in the same ru
 0.3 of the height above ground per step, 1 cm minimum step, linear refinement of the last step, same
 shading), then prints the ratios and how far the naive depth is from the exact one. Saves sample frames
 (Mars-tinted previews) to DIR for a look. Timings on a shared 2-core machine are noisy: the load
-average is printed with the figures.
+average is printed with the figures, and the targets of issue #3 (256 x 256 pair <= 15 ms, 1024 x 1024
+<= 200 ms, wall time in one process) are checked against the median wall time.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from functools import partial
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -157,6 +159,7 @@ def main() -> None:
     R_wb = rotation_world_from_body(math.radians(20.0), math.radians(2.0), math.radians(-3.0))
     body = np.array([0.0, 0.0, terrain.height_at(0.0, 0.0)])
 
+    targets_ms = {256: 15.0, 1024: 200.0}
     for size in (256, 1024):
         rig = navcam_rig(size, size)
         repeats = args.repeats if size == 256 else max(3, args.repeats // 3)
@@ -178,6 +181,10 @@ def main() -> None:
         print(f"  max-mipmap renderer, no shadows:   {no_shadow[0]:8.1f} ms wall {no_shadow[1]:8.1f} ms CPU")
         print(f"  naive ray march (baseline):        {naive[0]:8.1f} ms wall {naive[1]:8.1f} ms CPU")
         print(f"  speed-up vs baseline:              {naive[0] / ours[0]:8.1f} x wall {naive[1] / ours[1]:6.1f} x CPU")
+        verdict = "meets" if ours[0] <= targets_ms[size] else "misses"
+        print(f"  target {targets_ms[size]:.0f} ms wall:                  {verdict} it "
+              f"(CPU / {numba.get_num_threads()} threads = {ours[1] / numba.get_num_threads():.1f} ms: the wall time "
+              f"with every core free)")
         print(
             f"  baseline depth error vs exact: median {np.median(error) * 1e3:.2f} mm, "
             f"99th pct {np.percentile(error, 99) * 1e3:.1f} mm, sky/ground disagree on "

@@ -5,25 +5,51 @@ Structured messages are JSON with a JSON schema derived from their type (named a
 well-known schema when their shape matches one); camera frames are foxglove.RawImage in protobuf, the
 encoding Foxglove's SDK uses, with the schema embedded. Channel metadata names the message type, so
 this project's replay tools decode channels back into typed messages.
+
+The file is written by `ChunkedMcapWriter`, a lean MCAP writer made for this hot path (a run logs a
+few thousand messages per simulated second): a message costs one struct pack and two appends; chunks,
+indexes and the summary are written with the `mcap` package's own record classes, so the file is the
+same standard, indexed MCAP that `mcap.writer.Writer` writes.
 """
 
 from __future__ import annotations
 
 import json
 import re
+import struct
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import foxglove.messages as fgm
-from mcap.writer import CompressionType, Writer
+import lz4.frame
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.writer import MCAP0_MAGIC
 
 from fsw.messages import Message, encode_json, json_schema, type_name
 from fsw.msgs.sensors import Image
 
-_COMPRESSION = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
+_COMPRESSION: dict[str, Callable[[bytes], bytes] | None] = {
+    "lz4": lz4.frame.compress, "zstd": zstandard.compress, "none": None}
 
 Encoder = Callable[[Any], bytes]
 
@@ -58,6 +84,176 @@ def channel_layout(typ: type) -> ChannelLayout:
     return ChannelLayout(typ.foxglove_schema or type_name(typ), "jsonschema", schema, "json", encode_json)
 
 
+# A Message record's fixed part: opcode, record length, channel id, sequence, log time, publish time.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = _MESSAGE_HEAD.size - 9
+
+
+class ChunkedMcapWriter:
+    """Writes an indexed, chunked MCAP file: header, chunks (each followed by its message indexes),
+    data end, and a summary (schemas, channels, statistics, chunk and metadata indexes, summary offsets)
+    with the footer's CRC. Schemas and channels are also written into the chunk that first needs them,
+    as `mcap.writer.Writer` does. `compression` is "lz4", "zstd" or "none"."""
+
+    def __init__(self, stream: IO[bytes], *, chunk_size: int = 1 << 20, compression: str = "lz4") -> None:
+        if compression not in _COMPRESSION:
+            raise ValueError(f"MCAP compression must be one of {', '.join(_COMPRESSION)}, got {compression!r}")
+        self._stream = stream
+        self._chunk_size = chunk_size
+        self._compression_name = "" if compression == "none" else compression
+        self._compress = _COMPRESSION[compression]
+        self._chunk = bytearray()
+        self._chunk_messages = 0
+        self._chunk_start_ns = 0
+        self._chunk_end_ns = 0
+        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._message_counts: dict[int, int] = {}
+        self._message_count = 0
+        self._start_ns = 0
+        self._end_ns = 0
+        self._chunk_count = 0
+        self._offset = 0
+
+    def _write(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._offset += len(data)
+
+    def start(self, profile: str = "", library: str = "") -> None:
+        self._write(MCAP0_MAGIC)
+        self._write_records(Header(profile, library))
+
+    def _write_records(self, *records: Any) -> int:
+        builder = RecordBuilder()
+        for record in records:
+            record.write(builder)
+        data = builder.end()
+        self._write(data)
+        return len(data)
+
+    def _append_to_chunk(self, record: Schema | Channel) -> None:
+        builder = RecordBuilder()
+        record.write(builder)
+        self._chunk += builder.end()
+        if len(self._chunk) > self._chunk_size:
+            self._finish_chunk()
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        offset = self._offset
+        length = self._write_records(Metadata(name=name, metadata=data))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas.append(schema)
+        self._append_to_chunk(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str] | None = None) -> int:
+        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
+                          metadata=dict(metadata or {}), schema_id=schema_id)
+        self._channels.append(channel)
+        self._append_to_chunk(channel)
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        """Append one Message record to the current chunk (finished when it exceeds `chunk_size`)."""
+        chunk = self._chunk
+        index = self._chunk_index.get(channel_id)
+        if index is None:
+            index = self._chunk_index[channel_id] = []
+        index.append((log_time, len(chunk)))
+        chunk += _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time,
+                                    publish_time)
+        chunk += data
+        if self._chunk_messages:
+            if log_time < self._chunk_start_ns:
+                self._chunk_start_ns = log_time
+            if log_time > self._chunk_end_ns:
+                self._chunk_end_ns = log_time
+        else:
+            self._chunk_start_ns = self._chunk_end_ns = log_time
+        self._chunk_messages += 1
+        self._message_counts[channel_id] = self._message_counts.get(channel_id, 0) + 1
+        if len(chunk) > self._chunk_size:
+            self._finish_chunk()
+
+    def _finish_chunk(self) -> None:
+        """Write the chunk in progress and its message indexes (nothing while it holds no message)."""
+        if not self._chunk_messages:
+            return
+        raw = bytes(self._chunk)
+        data = self._compress(raw) if self._compress is not None else raw
+        chunk_offset = self._offset
+        chunk_length = self._write_records(Chunk(
+            compression=self._compression_name, data=data, message_start_time=self._chunk_start_ns,
+            message_end_time=self._chunk_end_ns, uncompressed_crc=zlib.crc32(raw), uncompressed_size=len(raw)))
+        index_start = self._offset
+        offsets: dict[int, int] = {}
+        builder = RecordBuilder()
+        for channel_id, records in self._chunk_index.items():
+            offsets[channel_id] = index_start + builder.count
+            MessageIndex(channel_id=channel_id, records=records).write(builder)
+        index_data = builder.end()
+        self._write(index_data)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
+            chunk_start_offset=chunk_offset, chunk_length=chunk_length, message_index_offsets=offsets,
+            message_index_length=len(index_data), compression=self._compression_name, compressed_size=len(data),
+            uncompressed_size=len(raw)))
+        if self._message_count:
+            self._start_ns = min(self._start_ns, self._chunk_start_ns)
+            self._end_ns = max(self._end_ns, self._chunk_end_ns)
+        else:
+            self._start_ns, self._end_ns = self._chunk_start_ns, self._chunk_end_ns
+        self._message_count += self._chunk_messages
+        self._chunk_count += 1
+        self._chunk = bytearray()
+        self._chunk_messages = 0
+        self._chunk_index = {}
+
+    def flush(self) -> None:
+        """Finish the chunk in progress and flush the stream."""
+        self._finish_chunk()
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """Write the last chunk, the summary and the footer (the stream is left open)."""
+        self._finish_chunk()
+        self._write_records(DataEnd(0))
+        summary_start = self._offset
+        builder = RecordBuilder()
+        groups: list[SummaryOffset] = []
+        statistics = Statistics(
+            attachment_count=0, channel_count=len(self._channels), channel_message_counts=self._message_counts,
+            chunk_count=self._chunk_count, message_count=self._message_count, message_end_time=self._end_ns,
+            message_start_time=self._start_ns, metadata_count=len(self._metadata_indexes),
+            schema_count=len(self._schemas))
+        for opcode, records in ((Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
+                                (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                                (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, self._metadata_indexes)):
+            group_start = builder.count
+            for record in records:
+                record.write(builder)
+            groups.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
+                                        group_length=builder.count - group_start))
+        summary_offset_start = summary_start + builder.count
+        for group in groups:
+            group.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc)
+        self._write(summary)
+        self._write_records(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
+                                   summary_crc=crc))
+        self._write(MCAP0_MAGIC)
+        self._stream.flush()
+
+
 class McapRecorder:
     """Taps a bus and logs each message with its header stamp as log time."""
 
@@ -72,11 +268,12 @@ class McapRecorder:
             stream: IO[bytes] = self._file
         else:
             stream = output
-        self._writer = Writer(stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._writer = ChunkedMcapWriter(stream, chunk_size=chunk_size, compression=compression)
         self._writer.start(profile="", library="rover-fsw")
         if metadata:
             self._writer.add_metadata("run", metadata)
         self._channels: dict[tuple[str, type], tuple[int, Encoder]] = {}
+        self._by_topic: dict[str, tuple[type, int, Encoder]] = {}
         self._schemas: dict[type, int] = {}
         self._exclude = [re.compile(p) for p in exclude or []]
         self._excluded_topics: dict[str, bool] = {}
@@ -92,33 +289,51 @@ class McapRecorder:
         """Bus tap: log one message (skipping excluded topics, counting encoding failures)."""
         if self.closed:
             return
-        excluded = self._excluded_topics.get(topic)
-        if excluded is None:
-            excluded = any(p.search(topic) for p in self._exclude)
-            self._excluded_topics[topic] = excluded
-        if excluded:
-            self.skipped += 1
-            return
-        key = (topic, type(msg))
-        channel = self._channels.get(key)
-        try:
+        typ = type(msg)
+        channel = self._by_topic.get(topic)
+        if channel is None or channel[0] is not typ:
+            if self._is_excluded(topic):
+                self.skipped += 1
+                return
+            channel = self._channel_for(topic, typ, msg)
             if channel is None:
-                channel = self._register(topic, type(msg), msg.header.source)
-            channel_id, encoder = channel
-            data = encoder(msg)
+                return
+        try:
+            data = channel[2](msg)
         except Exception as exc:
             self.errors[topic] = f"{type(exc).__name__}: {exc}"
             self.skipped += 1
             return
         header = msg.header
-        self._writer.add_message(channel_id, log_time=header.stamp_ns, data=data, publish_time=header.stamp_ns,
-                                 sequence=header.seq & 0xFFFFFFFF)
+        stamp = header.stamp_ns
+        self._writer.add_message(channel[1], stamp, data, stamp, header.seq & 0xFFFFFFFF)
         self.logged += 1
-        if self.logged % 256 == 0:
+        if not self.logged & 0xFF:
             now = self._wall()
             if now - self._last_flush >= self._flush_interval:
                 self._writer.flush()
                 self._last_flush = now
+
+    def _is_excluded(self, topic: str) -> bool:
+        excluded = self._excluded_topics.get(topic)
+        if excluded is None:
+            excluded = any(p.search(topic) for p in self._exclude)
+            self._excluded_topics[topic] = excluded
+        return excluded
+
+    def _channel_for(self, topic: str, typ: type, msg: Any) -> tuple[type, int, Encoder] | None:
+        """The channel of (topic, type), registered on first use; None (counted) if that fails."""
+        channel = self._channels.get((topic, typ))
+        if channel is None:
+            try:
+                channel = self._register(topic, typ, msg.header.source)
+            except Exception as exc:
+                self.errors[topic] = f"{type(exc).__name__}: {exc}"
+                self.skipped += 1
+                return None
+        entry = (typ, *channel)
+        self._by_topic[topic] = entry
+        return entry
 
     def _register(self, topic: str, typ: type, source: str = "") -> tuple[int, Encoder]:
         layout = channel_layout(typ)

@@ -157,9 +157,13 @@ class SlipModel:
         """Average over the wheels' soils of (longitudinal slip, lateral gain, slip noise, flat-ground slip)."""
         n = len(soils)
         slip = lateral = noise = base = 0.0
+        per_code: dict[int, tuple[SoilTraction, float]] = {}
         for code in soils:
-            traction = self.traction(code)
-            slip += self.longitudinal_slip(code, uphill_rad)
+            known = per_code.get(code)
+            if known is None:
+                known = per_code[code] = (self.traction(code), self.longitudinal_slip(code, uphill_rad))
+            traction, wheel_slip = known
+            slip += wheel_slip
             lateral += traction.lateral_gain
             noise += traction.slip_noise
             base += traction.base_slip
@@ -372,7 +376,7 @@ class Rover:
         st = self.state
         model = self.slip_model
         world = self._wheel_world_xy(st.x, st.y, st.yaw)
-        soils = [int(code) for code in np.asarray(self.terrain.soil_at(world[:, 0], world[:, 1])).ravel()]
+        soils = [int(code) for code in np.asarray(self.terrain.soil_at(world[:, 0], world[:, 1])).ravel().tolist()]
         st.soil = max(range(3), key=soils.count)
         direction = 1.0 if st.wheel_speed_m_s >= 0 else -1.0
         uphill = -st.terrain_pitch * direction

@@ -384,6 +384,42 @@ def _rasterise_rocks(
 # ----------------------------------------------------------------------------------------------------
 
 
+@njit(cache=True, fastmath=False)
+def _bilinear_points(grid: FloatArray, x_min: float, y_min: float, res: float, xs: FloatArray, ys: FloatArray,
+                     out: FloatArray) -> bool:
+    """Bilinear samples of a vertex grid at world points, clamped to the grid (the rover queries a few
+    points per step; numpy's per-call overhead would dominate). False if a coordinate is not finite."""
+    ny, nx = grid.shape
+    for k in range(xs.shape[0]):
+        if not (math.isfinite(xs[k]) and math.isfinite(ys[k])):
+            return False
+        gx = min(max((xs[k] - x_min) / res, 0.0), nx - 1.0)
+        gy = min(max((ys[k] - y_min) / res, 0.0), ny - 1.0)
+        j = min(int(gx), nx - 2)
+        i = min(int(gy), ny - 2)
+        fx = gx - j
+        fy = gy - i
+        top = grid[i, j] * (1.0 - fx) + grid[i, j + 1] * fx
+        bottom = grid[i + 1, j] * (1.0 - fx) + grid[i + 1, j + 1] * fx
+        out[k] = top * (1.0 - fy) + bottom * fy
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def _nearest_points(grid: np.ndarray, x_min: float, y_min: float, res: float, xs: FloatArray, ys: FloatArray,
+                    out: np.ndarray) -> bool:
+    """Nearest-vertex samples (round half to even, as numpy.rint) at world points, clamped to the grid.
+    False if a coordinate is not finite."""
+    ny, nx = grid.shape
+    for k in range(xs.shape[0]):
+        if not (math.isfinite(xs[k]) and math.isfinite(ys[k])):
+            return False
+        gx = min(max((xs[k] - x_min) / res, 0.0), nx - 1.0)
+        gy = min(max((ys[k] - y_min) / res, 0.0), ny - 1.0)
+        out[k] = grid[int(np.rint(gy)), int(np.rint(gx))]
+    return True
+
+
 @njit(cache=True, fastmath=False, parallel=True)
 def _smoothstep_grid(edge0: float, edge1: float, x: FloatArray) -> FloatArray:
     out = np.empty(x.shape, dtype=np.float32)
@@ -645,15 +681,19 @@ class Terrain:
         gy = np.clip((np.asarray(y, dtype=np.float64) - self.y_min) / self.resolution_m, 0.0, self.ny - 1.0)
         return gx, gy
 
+    def _points(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, tuple[int, ...]]:
+        """Query coordinates flattened (float64) and the broadcast shape of the result."""
+        xa, ya = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if xa.shape != ya.shape:
+            xa, ya = np.broadcast_arrays(xa, ya)
+        return xa.ravel(), ya.ravel(), xa.shape
+
     def _bilinear(self, grid: FloatArray, x: FloatArray, y: FloatArray) -> FloatArray:
-        gx, gy = self._grid_coords(x, y)
-        j = np.minimum(gx.astype(np.int64), self.nx - 2)
-        i = np.minimum(gy.astype(np.int64), self.ny - 2)
-        fx = gx - j
-        fy = gy - i
-        top = grid[i, j] * (1.0 - fx) + grid[i, j + 1] * fx
-        bottom = grid[i + 1, j] * (1.0 - fx) + grid[i + 1, j + 1] * fx
-        return top * (1.0 - fy) + bottom * fy
+        xs, ys, shape = self._points(x, y)
+        out = np.empty(xs.shape[0])
+        if not _bilinear_points(grid, self.x_min, self.y_min, self.resolution_m, xs, ys, out):
+            raise ValueError("Terrain query: x and y must be finite")
+        return out.reshape(shape)
 
     @overload
     def height_at(self, x: float, y: float) -> float: ...
@@ -689,9 +729,11 @@ class Terrain:
     def soil_at(self, x: FloatArray, y: FloatArray) -> FloatArray: ...
     def soil_at(self, x: float | FloatArray, y: float | FloatArray) -> SoilType | FloatArray:
         """Soil type at (x, y): a `SoilType` for scalars, an array of its uint8 codes for arrays."""
-        gx, gy = self._grid_coords(x, y)  # type: ignore[arg-type]
-        codes = self.soil[np.rint(gy).astype(np.int64), np.rint(gx).astype(np.int64)]
-        return SoilType(int(codes)) if np.ndim(codes) == 0 else codes
+        xs, ys, shape = self._points(x, y)  # type: ignore[arg-type]
+        codes = np.empty(xs.shape[0], dtype=self.soil.dtype)
+        if not _nearest_points(self.soil, self.x_min, self.y_min, self.resolution_m, xs, ys, codes):
+            raise ValueError("Terrain query: x and y must be finite")
+        return SoilType(int(codes[0])) if len(shape) == 0 else codes.reshape(shape)
 
     @overload
     def albedo_at(self, x: float, y: float) -> float: ...

@@ -42,6 +42,16 @@ VehicleMessage = WheelEncoders | SteeringAngles | ImuSample | MotorStatus | Loco
 HEARTBEAT_FRAMES = {NODE_HARDWARE: "HW_HEARTBEAT", NODE_FSW: "FSW_HEARTBEAT"}
 AXES = ("X", "Y", "Z")
 
+# DBC signal names per wheel / axis, in message order (built once: the codec runs for every frame).
+WHEEL_POS = tuple(f"WheelPos_{w}" for w in WHEELS)
+WHEEL_SPD = tuple(f"WheelSpd_{w}" for w in WHEELS)
+STEER_ANGLE = tuple(f"SteerAngle_{w}" for w in WHEELS)
+MOTOR_CURRENT = tuple(f"MotorCurrent_{w}" for w in WHEELS)
+MOTOR_STALL = tuple(f"MotorStall_{w}" for w in WHEELS)
+IMU_GYRO = tuple(f"ImuGyro_{a}" for a in AXES)
+IMU_ACCEL = tuple(f"ImuAccel_{a}" for a in AXES)
+_POSITION_FIELDS = tuple(f"WheelEncoders.positions_rad[{w}]" for w in WHEELS)
+
 
 @dataclass(frozen=True)
 class Heartbeat:
@@ -228,29 +238,29 @@ class VehicleCanCodec:
     def _wheel_signals(self, msg: WheelEncoders) -> tuple[FrameLayout, dict[str, float], int | None]:
         positions = _six(msg.positions_rad, "WheelEncoders.positions_rad")
         speeds = _six(msg.speeds_rad_s, "WheelEncoders.speeds_rad_s")
-        signals = {f"WheelPos_{w}": self.unwrapper.wrap(_finite(p, f"WheelEncoders.positions_rad[{w}]"))
-                   for w, p in zip(WHEELS, positions, strict=True)}
-        signals.update({f"WheelSpd_{w}": s for w, s in zip(WHEELS, speeds, strict=True)})
+        signals = {name: self.unwrapper.wrap(_finite(p, what))
+                   for name, what, p in zip(WHEEL_POS, _POSITION_FIELDS, positions, strict=True)}
+        signals.update(zip(WHEEL_SPD, speeds, strict=True))
         return layout_by_name("WHEEL_ENC"), signals, None
 
     def _steering_signals(self, msg: SteeringAngles) -> tuple[FrameLayout, dict[str, float], int | None]:
         angles = _six(msg.angles_rad, "SteeringAngles.angles_rad")
-        signals = {f"SteerAngle_{w}": a for w, a in zip(WHEELS, angles, strict=True)}
+        signals = dict(zip(STEER_ANGLE, angles, strict=True))
         return layout_by_name("STEERING"), signals, None
 
     def _imu_signals(self, msg: ImuSample) -> tuple[FrameLayout, dict[str, float], int | None]:
         if len(msg.gyro) != 3 or len(msg.accel) != 3:
             raise CanEncodeError(f"ImuSample needs 3 gyro and 3 accel axes, got {len(msg.gyro)} and "
                                  f"{len(msg.accel)}")
-        signals = {f"ImuGyro_{a}": v for a, v in zip(AXES, msg.gyro, strict=True)}
-        signals.update({f"ImuAccel_{a}": v for a, v in zip(AXES, msg.accel, strict=True)})
+        signals = dict(zip(IMU_GYRO, msg.gyro, strict=True))
+        signals.update(zip(IMU_ACCEL, msg.accel, strict=True))
         return layout_by_name("IMU"), signals, msg.counter & 0xF
 
     def _motor_signals(self, msg: MotorStatus) -> tuple[FrameLayout, dict[str, float], int | None]:
         currents = _six(msg.currents_a, "MotorStatus.currents_a")
         stalled = _six(msg.stalled, "MotorStatus.stalled")
-        signals = {f"MotorCurrent_{w}": c for w, c in zip(WHEELS, currents, strict=True)}
-        signals.update({f"MotorStall_{w}": int(bool(s)) for w, s in zip(WHEELS, stalled, strict=True)})
+        signals: dict[str, float] = dict(zip(MOTOR_CURRENT, currents, strict=True))
+        signals.update((name, int(bool(s))) for name, s in zip(MOTOR_STALL, stalled, strict=True))
         return layout_by_name("MOTOR_STATUS"), signals, None
 
     def _locomotion_signals(self, msg: LocomotionCommand) -> tuple[FrameLayout, dict[str, float], int | None]:
@@ -284,17 +294,17 @@ class VehicleCanCodec:
         s = sample.signals
         name = sample.layout.name
         if name == "WHEEL_ENC":
-            positions = self.unwrapper.unwrap([s[f"WheelPos_{w}"] for w in WHEELS])
-            return WheelEncoders(positions_rad=positions, speeds_rad_s=[s[f"WheelSpd_{w}"] for w in WHEELS])
+            positions = self.unwrapper.unwrap([s[name] for name in WHEEL_POS])
+            return WheelEncoders(positions_rad=positions, speeds_rad_s=[s[name] for name in WHEEL_SPD])
         if name == "STEERING":
-            return SteeringAngles(angles_rad=[s[f"SteerAngle_{w}"] for w in WHEELS])
+            return SteeringAngles(angles_rad=[s[name] for name in STEER_ANGLE])
         if name == "IMU":
             gyro = (s["ImuGyro_X"], s["ImuGyro_Y"], s["ImuGyro_Z"])
             accel = (s["ImuAccel_X"], s["ImuAccel_Y"], s["ImuAccel_Z"])
             return ImuSample(gyro=gyro, accel=accel, counter=sample.counter)
         if name == "MOTOR_STATUS":
-            return MotorStatus(currents_a=[s[f"MotorCurrent_{w}"] for w in WHEELS],
-                               stalled=[s[f"MotorStall_{w}"] >= 0.5 for w in WHEELS])
+            return MotorStatus(currents_a=[s[name] for name in MOTOR_CURRENT],
+                               stalled=[s[name] >= 0.5 for name in MOTOR_STALL])
         if name == "LOCO_CMD":
             return LocomotionCommand(mode=_choice_name(sample.layout, "Loco_Mode", s["Loco_Mode"]),
                                      speed_m_s=s["Loco_Speed"], curvature_1_m=s["Loco_Curvature"],

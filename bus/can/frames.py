@@ -5,6 +5,10 @@ and, in the last byte, a CRC-8 SAE J1850 (`*_Crc`) over the 11-bit arbitration i
 little-endian) and every other payload byte. Multi-frame samples carry a multiplexer page (`*_Page`).
 Decoding checks, in this order: supported frame kind, known id, length, CRC, page, signal ranges, so a
 corrupted frame is reported as a checksum error rather than as whatever garbage it decodes to.
+
+The DBC is the source of truth: at load time each message becomes a plan of bit fields (start bit,
+width, sign, cantools' own scaling) that encodes and decodes a 64-bit little-endian word directly, giving
+the same bytes and values as cantools' `Message.encode` / `decode_simple` at a fraction of the cost.
 """
 
 from __future__ import annotations
@@ -12,12 +16,14 @@ from __future__ import annotations
 import enum
 import functools
 import importlib.resources
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
 import cantools
 from cantools.database.can import Database
 from cantools.database.can import Message as DbcMessage
+from cantools.database.can import Signal as DbcSignal
 
 DBC_RESOURCE = "rover.dbc"
 
@@ -104,6 +110,34 @@ class SignalRange:
         return self.low <= value <= self.high
 
 
+@dataclass(frozen=True, slots=True)
+class BitField:
+    """One little-endian integer signal of a frame as bits of the payload word: its raw value times
+    `scale` plus `offset` is the physical value, and `to_raw` the inverse (cantools' conversion of the
+    same signal, used as is, so values round exactly as cantools rounds them)."""
+
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    to_raw: Callable[[float], int | float] = field(repr=False, compare=False)
+    mask: int = field(init=False, repr=False)
+    sign_bit: int = field(init=False, repr=False)
+    modulus: int = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mask", (1 << self.length) - 1)
+        object.__setattr__(self, "sign_bit", 1 << (self.length - 1) if self.signed else 0)
+        object.__setattr__(self, "modulus", 1 << self.length)
+
+    def raw(self, word: int) -> int:
+        """The signal's raw (two's complement decoded) integer in a payload word."""
+        raw = (word >> self.start) & self.mask
+        return raw - self.modulus if raw & self.sign_bit else raw
+
+
 @dataclass(frozen=True)
 class FrameLayout:
     """What the codec needs to know about one DBC message, checked against the scheme at load time."""
@@ -124,6 +158,8 @@ class FrameLayout:
     choices: dict[str, dict[int, str]] = field(repr=False)
     page_sets: dict[int, frozenset[str]] = field(repr=False)
     crc_seed: int = field(repr=False)
+    fields: dict[str, BitField] = field(repr=False)
+    page_fields: dict[int, tuple[BitField, ...]] = field(repr=False)
 
     @property
     def page_count(self) -> int:
@@ -181,6 +217,7 @@ def _layout_of(msg: DbcMessage) -> FrameLayout:
             raise ValueError(f"{where}: signal {s.name} needs a [min|max] range")
         ranges[s.name] = SignalRange.of(float(s.minimum), float(s.maximum), float(s.conversion.scale))
     choices = {s.name: {int(k): str(v) for k, v in s.choices.items()} for s in msg.signals if s.choices}
+    fields = {s.name: _bit_field(s, where) for s in msg.signals}
     page_signal = mux[0] if mux else None
     return FrameLayout(
         name=msg.name, frame_id=msg.frame_id, length=msg.length, sender=msg.senders[0], message=msg,
@@ -190,7 +227,29 @@ def _layout_of(msg: DbcMessage) -> FrameLayout:
         page_mask=(1 << page_signal.length) - 1 if page_signal else 0,
         pages={k: tuple(v) for k, v in sorted(pages.items())}, ranges=ranges, choices=choices,
         page_sets={k: frozenset(v) for k, v in pages.items()},
-        crc_seed=_crc8_state(0xFF, msg.frame_id.to_bytes(2, "little")))
+        crc_seed=_crc8_state(0xFF, msg.frame_id.to_bytes(2, "little")),
+        fields=fields, page_fields={k: tuple(fields[n] for n in v) for k, v in sorted(pages.items())})
+
+
+def _bit_field(signal: DbcSignal, where: str) -> BitField:
+    """The bit field of a DBC signal, refusing what the word codec cannot carry exactly: float signals,
+    and ranges whose raw values would not fit the signal's width (they would wrap silently)."""
+    conversion = signal.conversion
+    if conversion.is_float:
+        raise ValueError(f"{where}: signal {signal.name} is a float signal; the codec supports integer signals")
+    if signal.start + signal.length > 64:
+        raise ValueError(f"{where}: signal {signal.name} does not fit in 8 bytes")
+    bit_field = BitField(signal.name, signal.start, signal.length, signal.is_signed, conversion.scale,
+                         conversion.offset, conversion.numeric_scaled_to_raw)
+    low, high = (-(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1) if signal.is_signed \
+        else (0, (1 << signal.length) - 1)
+    if signal.minimum is not None and signal.maximum is not None:
+        for bound in (signal.minimum, signal.maximum):
+            raw = bit_field.to_raw(float(bound))
+            if not low <= raw <= high:
+                raise ValueError(f"{where}: signal {signal.name} range bound {bound} needs raw value {raw}, "
+                                 f"outside its {signal.length} bits")
+    return bit_field
 
 
 @functools.cache
@@ -235,12 +294,15 @@ def encode_frame(layout: FrameLayout, signals: dict[str, float], *, counter: int
         if not span.low <= value <= span.high:  # also refuses NaN and infinities
             raise CanEncodeError(f"{layout.name}.{name} = {value:g} is outside the DBC range "
                                  f"[{span.minimum:g}, {span.maximum:g}]")
-    values: dict[str, float] = dict(signals)
-    values[layout.counter_signal] = counter & 0xF
-    values[layout.crc_signal] = 0
+    fields = layout.fields
+    counter_bits = fields[layout.counter_signal]
+    word = (counter & 0xF & counter_bits.mask) << counter_bits.start
     if layout.page_signal is not None:
-        values[layout.page_signal] = page
-    data = bytearray(layout.message.encode(values, scaling=True, strict=False))
+        word |= (page & layout.page_mask) << layout.page_shift
+    for name, value in signals.items():
+        bits = fields[name]
+        word |= (int(bits.to_raw(value)) & bits.mask) << bits.start
+    data = bytearray(word.to_bytes(layout.length, "little"))
     data[layout.crc_index] = _crc8_state(layout.crc_seed, data[: layout.crc_index]) ^ 0xFF
     return can.Message(arbitration_id=layout.frame_id, data=data, is_extended_id=False, timestamp=timestamp)
 
@@ -267,22 +329,26 @@ def decode_frame(frame: can.Message) -> DecodedFrame:
     if data[layout.crc_index] != expected_crc:
         raise CanDecodeError(frame_id, layout.name, RejectReason.BAD_CHECKSUM,
                              f"CRC 0x{data[layout.crc_index]:02X}, computed 0x{expected_crc:02X}")
+    word = int.from_bytes(data, "little")
     page = 0
     if layout.page_signal is not None:
-        page = (int.from_bytes(data, "little") >> layout.page_shift) & layout.page_mask
+        page = (word >> layout.page_shift) & layout.page_mask
         if page not in layout.pages:
             raise CanDecodeError(frame_id, layout.name, RejectReason.BAD_MUX,
                                  f"{layout.page_signal} = {page}, defined pages 0..{layout.page_count - 1}")
-    decoded = layout.message.decode_simple(data, decode_choices=False, scaling=True)
     payload: dict[str, float] = {}
     ranges = layout.ranges
-    for name in layout.pages[page]:
-        value = float(decoded[name])  # type: ignore[arg-type]  # numeric: choices are not decoded
-        span = ranges[name]
+    for bits in layout.page_fields[page]:
+        raw = (word >> bits.start) & bits.mask
+        if raw & bits.sign_bit:
+            raw -= bits.modulus
+        value = float(raw * bits.scale + bits.offset)
+        span = ranges[bits.name]
         if not span.low <= value <= span.high:
             raise CanDecodeError(frame_id, layout.name, RejectReason.OUT_OF_RANGE,
-                                 f"{name} = {value:g} outside the DBC range "
+                                 f"{bits.name} = {value:g} outside the DBC range "
                                  f"[{span.minimum:g}, {span.maximum:g}]")
-        payload[name] = value
-    counter = int(decoded[layout.counter_signal])  # type: ignore[arg-type]
+        payload[bits.name] = value
+    counter_bits = layout.fields[layout.counter_signal]
+    counter = int(counter_bits.raw(word) * counter_bits.scale + counter_bits.offset)
     return DecodedFrame(layout=layout, page=page, counter=counter, signals=payload, data=data)

@@ -17,6 +17,7 @@ In a single-process run the simulator's own sensor topics must differ from `/veh
 
 from __future__ import annotations
 
+import functools
 import ipaddress
 import weakref
 from collections import Counter, deque
@@ -423,11 +424,8 @@ class CanGateway(Component):
 
     def _report(self, ctx: StepContext) -> None:
         c = self._counts
-        for channel in (self.rx_frames, self.tx_frames, self.rejected, self.rx_echoes, self.error_frames,
-                        self.tx_errors, self.rx_errors, self.encode_refused):
+        for channel in self._counted_channels():
             ctx.tlm(channel, c[channel.name])
-        for reason in RejectReason:
-            ctx.tlm(getattr(self, f"rejected_{reason}"), c[f"rejected_{reason}"])
         ctx.tlm(self.incomplete_samples, self._codec.incomplete_samples)
         ctx.tlm(self.bus_ok, self._is_ok())
         ctx.tlm(self.silence_s, round((ctx.time_ns - self._last_rx_ns) * 1e-9, 6))
@@ -440,6 +438,14 @@ class CanGateway(Component):
         ctx.tlm(self.stalled_wheels, self._stalled)
         ctx.tlm(self.stuck_wheels, self._stuck)
         ctx.tlm(self.wire_faults, c["wire_faults"])
+
+    @classmethod
+    @functools.cache
+    def _counted_channels(cls) -> tuple[Telemetry, ...]:
+        """The telemetry channels that report a counter of `_counts` under their own name."""
+        plain = (cls.rx_frames, cls.tx_frames, cls.rejected, cls.rx_echoes, cls.error_frames, cls.tx_errors,
+                 cls.rx_errors, cls.encode_refused)
+        return plain + tuple(getattr(cls, f"rejected_{reason}") for reason in RejectReason)
 
     def _log(self, ctx: StepContext, p: CanGatewayParams, port: Output[CanFrame], frame: can.Message,
              direction: str) -> None:

@@ -6,7 +6,7 @@
 - ``focus_of_expansion``, ``divergence``, ``estimate_ttc``: motion characteristics.
 - ``draw_flow_overlay``: the seed's picture of flow vectors and object windows.
 
-Only numpy and OpenCV are imported.
+Only numpy, OpenCV and numba (small fitting kernels) are imported.
 """
 
 from components.optical_flow.expansion import divergence, estimate_ttc, focus_of_expansion

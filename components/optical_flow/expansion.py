@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from components.optical_flow.flow_models import fit_flow_model, image_frame, sample_valid
 from components.optical_flow.validation import BoolMask, FlowField, check_flow
@@ -27,23 +28,52 @@ def _check_finite_positive(name: str, value: float) -> None:
         raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
 
 
+@njit(cache=True)
+def _line_system(normals: np.ndarray, offsets: np.ndarray, use: np.ndarray, system: np.ndarray,
+                 rhs: np.ndarray) -> None:
+    """Normal equations of the point nearest to the lines flagged in `use`: sum n n^T, sum n (n . p)."""
+    sxx = sxy = syy = bx = by = 0.0
+    for i in range(normals.shape[0]):
+        if use[i]:
+            nx = normals[i, 0]
+            ny = normals[i, 1]
+            sxx += nx * nx
+            sxy += nx * ny
+            syy += ny * ny
+            bx += nx * offsets[i]
+            by += ny * offsets[i]
+    system[0, 0] = sxx
+    system[0, 1] = sxy
+    system[1, 0] = sxy
+    system[1, 1] = syy
+    rhs[0] = bx
+    rhs[1] = by
+
+
+@njit(cache=True)
+def _line_distances(normals: np.ndarray, offsets: np.ndarray, fx: float, fy: float, out: np.ndarray) -> None:
+    for i in range(normals.shape[0]):
+        out[i] = abs(normals[i, 0] * fx + normals[i, 1] * fy - offsets[i])
+
+
 def _lines_focus(points: np.ndarray, vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Point nearest (least squares) to the lines through ``points`` along ``vectors``, refined by
     trimming lines further than 3 sigma (MAD) from it; returns (point, inlier mask) or None when the
     lines are (nearly) parallel. Each line counts once, whatever its vector's length, so a few long
     vectors of an independently moving object cannot outvote the field."""
     lengths = np.hypot(vectors[:, 0], vectors[:, 1])
-    normals = np.stack([-vectors[:, 1], vectors[:, 0]], axis=1) / lengths[:, None]
-    offsets = (normals * points).sum(axis=1)
+    normals = np.ascontiguousarray(np.stack([-vectors[:, 1], vectors[:, 0]], axis=1) / lengths[:, None])
+    offsets = np.ascontiguousarray((normals * points).sum(axis=1))
     use = np.ones(len(points), bool)
-    focus = np.zeros(2)
+    focus: np.ndarray = np.zeros(2)
+    system, rhs, distance = np.empty((2, 2)), np.empty(2), np.empty(len(points))
     for _ in range(_FOE_ROUNDS):
-        system = normals[use].T @ normals[use]
+        _line_system(normals, offsets, use, system, rhs)
         eigen = np.linalg.eigvalsh(system)
         if eigen[0] <= _PARALLEL_LINES * eigen[1]:
             return None
-        focus = np.linalg.solve(system, normals[use].T @ offsets[use])
-        distance = np.abs(normals @ focus - offsets)
+        focus = np.linalg.solve(system, rhs)
+        _line_distances(normals, offsets, float(focus[0]), float(focus[1]), distance)
         updated = distance <= max(3.0 * 1.4826 * float(np.median(distance[use])), 0.5)
         if updated.sum() < _MIN_VECTORS or np.array_equal(updated, use):
             break

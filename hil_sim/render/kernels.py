@@ -12,8 +12,9 @@ cell the ray is intersected with the cell's bilinear patch exactly: along the ra
 quadratic in t, so the hit is the smallest root of a quadratic within the cell — no stepping error.
 
 Coherence: before single rays, each 16x16 pixel tile walks the same quadtree as one cone (against a
-3x3-dilated max mipmap, which bounds every ray of the cone), then its halves, quarters, ... down to
-2x2, each starting where its parent stopped; single rays start from their 2x2 cone's result. All of
+3x3-dilated max mipmap, which bounds every ray of the cone), then its halves and quarters down to
+4x4, each starting where its parent stopped; single rays start from their 4x4 cone's result (cones
+down to 2x2 cost more than the steps they save the rays). All of
 this only skips space that provably holds no hit, so depth stays exact.
 
 Shading: per sun direction, a lit-ground map (albedo x Lambert sun x cast shadow + sky ambient, per
@@ -45,6 +46,9 @@ SHADE_COUNT = 15
 GEO_X0, GEO_Y0, GEO_RES, GEO_ZMIN, GEO_ZMAX = 0, 1, 2, 3, 4
 
 _MAX_STEPS = 200000
+
+# Sub-tiles of at most this many pixels per side are not split into smaller cones.
+_SMALLEST_CONE = 4
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -194,11 +198,11 @@ def _trilinear(
     if lod <= 0.0:
         return _bilinear(flat, offs[0], ws[0], hs[0], u0, v0, wrap)
     if lod >= last:
-        scale = math.ldexp(1.0, -last)
+        scale = 1.0 / (1 << last)
         return _bilinear(flat, offs[last], ws[last], hs[last], (u0 + 0.5) * scale - 0.5, (v0 + 0.5) * scale - 0.5, wrap)
     level = int(lod)
     blend = lod - level
-    scale = math.ldexp(1.0, -level)
+    scale = 1.0 / (1 << level)  # exactly 2**-level, without a libm call
     fine = _bilinear(flat, offs[level], ws[level], hs[level], (u0 + 0.5) * scale - 0.5, (v0 + 0.5) * scale - 0.5, wrap)
     scale *= 0.5
     coarse = _bilinear(
@@ -394,7 +398,7 @@ def _render_tile(
     shade: FloatArray, ogx: float, ogy: float, oz: float, ncx: int, ncy: int,
 ) -> None:
     """Render one tile: cone walks on successively halved sub-tiles (each starting where its parent
-    stopped), then every pixel traced from its 2x2 cone's result and shaded."""
+    stopped), then every pixel traced from its smallest cone's result and shaded."""
     res = geo[GEO_RES]
     inv_res = 1.0 / res
     inv_fx = 1.0 / fx
@@ -415,7 +419,7 @@ def _render_tile(
         t_sub = stack[count, 4]
         l_sub = int(stack[count, 5])
         size = max(su_hi - su_lo, sv_hi - sv_lo)
-        if size > 2 and t_sub < _INF:
+        if size > _SMALLEST_CONE and t_sub < _INF:
             half = (size + 1) // 2
             for qv in range(sv_lo, sv_hi, half):
                 for qu in range(su_lo, su_hi, half):

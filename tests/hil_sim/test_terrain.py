@@ -228,3 +228,33 @@ def test_invalid_edits_are_rejected() -> None:
         terrain.rocks_near(0.0, 0.0, -1.0)
     with pytest.raises(ValueError, match="slope"):
         Hill(0.0, 0.0, 1.0, 80.0)
+
+
+def _numpy_bilinear(terrain: Terrain, grid: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The vectorised numpy formula the point kernel replaces (clamp, cell, bilinear weights)."""
+    gx, gy = terrain._grid_coords(x, y)
+    j = np.minimum(gx.astype(np.int64), terrain.nx - 2)
+    i = np.minimum(gy.astype(np.int64), terrain.ny - 2)
+    fx, fy = gx - j, gy - i
+    top = grid[i, j] * (1.0 - fx) + grid[i, j + 1] * fx
+    bottom = grid[i + 1, j] * (1.0 - fx) + grid[i + 1, j + 1] * fx
+    return top * (1.0 - fy) + bottom * fy
+
+
+def test_point_queries_match_the_numpy_formula_bit_for_bit(rough: Terrain) -> None:
+    rng = np.random.default_rng(3)
+    x = rng.uniform(rough.x_min - 2.0, rough.x_max + 2.0, 500)
+    y = rng.uniform(rough.y_min - 2.0, rough.y_max + 2.0, 500)
+    assert np.array_equal(rough.height_at(x, y), _numpy_bilinear(rough, rough.heights, x, y))
+    gx, gy = rough._grid_coords(x, y)
+    expected_soil = rough.soil[np.rint(gy).astype(np.int64), np.rint(gx).astype(np.int64)]
+    assert np.array_equal(rough.soil_at(x, y), expected_soil)
+    assert rough.height_at(x[:1].reshape(1, 1), np.zeros((1, 1))).shape == (1, 1)
+
+
+@pytest.mark.parametrize("x, y", [(math.nan, 0.0), (0.0, math.inf), (np.array([0.0, math.nan]), np.zeros(2))])
+def test_point_queries_refuse_non_finite_coordinates(rough: Terrain, x: object, y: object) -> None:
+    with pytest.raises(ValueError, match="must be finite"):
+        rough.height_at(x, y)  # type: ignore[call-overload]
+    with pytest.raises(ValueError, match="must be finite"):
+        rough.soil_at(x, y)  # type: ignore[call-overload]
