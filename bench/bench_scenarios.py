@@ -3,7 +3,8 @@
 Each (scenario, seed) is one `fsw run` (reused when its directory already holds a summary.json, so
 bench_loc_scenario.py can read the same runs), on a pool of worker processes. A *false stop* is a stop
 that nothing real explains: not the goal, not an injected fault whose answer is a stop, and (for the
-safeguard's hazard stops) no rock of 0.2 m or more within 3 m ahead of the true pose near the path;
+safeguard's hazard stops) neither a rock of 0.2 m or more nor a 1.4 m ground patch tilted 20 deg or more
+within 3 m ahead of the true pose near the path;
 collisions are the simulator's (rocks taller than the wheels can climb, 0.28 m).
 
 Targets (issue #6): on rockfield, default and long over at least 10 seeds, no collision, at most one
@@ -16,6 +17,7 @@ Run: ``.venv/bin/python bench/bench_scenarios.py --scenarios rockfield default l
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import statistics
@@ -27,10 +29,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 HAZARD_HEIGHT_M = 0.2
 """A rock this tall (the rover climbs 0.28 m) justifies a hazard stop when it is ahead, near the path."""
+STEEP_TILT_DEG = 20.0
+"""A rover-sized (1.4 m) ground patch this steep (the safeguard's limit is 25 deg) justifies one too."""
 AHEAD_M = 3.0
 CORRIDOR_HALF_WIDTH_M = 1.0
+PATCH_HALF_M = 0.7
 
 
 @dataclass(frozen=True)
@@ -80,9 +87,40 @@ def justified_stops(summary: dict[str, Any], mcap: Path) -> tuple[bool, ...]:
         _, x, y, yaw = poses[max(bisect_right(stamps, round(stop["t"] * 1e9)) - 1, 0)]
         ahead = [(math.cos(yaw) * (rx - x) + math.sin(yaw) * (ry - y),
                   -math.sin(yaw) * (rx - x) + math.cos(yaw) * (ry - y), r) for rx, ry, r in rocks]
-        out.append(stop["source"] != "fdir" and any(0.0 < a < AHEAD_M + r and abs(b) < CORRIDOR_HALF_WIDTH_M + r
-                                                    for a, b, r in ahead))
+        rock = any(0.0 < a < AHEAD_M + r and abs(b) < CORRIDOR_HALF_WIDTH_M + r for a, b, r in ahead)
+        out.append(stop["source"] != "fdir" and (rock or steepest_ahead(terrain(summary), x, y, yaw) >= STEEP_TILT_DEG))
     return tuple(out)
+
+
+@functools.cache
+def _terrain(scenario: str, seed: int) -> Any:
+    from hil_sim import scenario as scenarios
+
+    return scenarios.build_terrain(scenarios.load(scenario), seed)
+
+
+def terrain(summary: dict[str, Any]) -> Any:
+    return _terrain(summary["scenario"], int(summary["seed"]))
+
+
+def steepest_ahead(ground: Any, x: float, y: float, yaw: float) -> float:
+    """Largest tilt (deg) of a least-squares plane over 1.4 m ground patches centred up to AHEAD_M ahead
+    of (x, y) along `yaw`, across the corridor (the true terrain, rocks included)."""
+    offsets = np.arange(-PATCH_HALF_M, PATCH_HALF_M + 1e-9, 0.2)
+    du, dv = np.meshgrid(offsets, offsets)
+    design = np.column_stack([np.ones(du.size), du.ravel(), dv.ravel()])
+    worst = 0.0
+    c, s = math.cos(yaw), math.sin(yaw)
+    for along in np.arange(0.5, AHEAD_M + 1e-9, 0.5):
+        for across in np.arange(-CORRIDOR_HALF_WIDTH_M, CORRIDOR_HALF_WIDTH_M + 1e-9, 0.5):
+            cx, cy = x + c * along - s * across, y + s * along + c * across
+            if not (ground.contains(cx - PATCH_HALF_M, cy - PATCH_HALF_M)
+                    and ground.contains(cx + PATCH_HALF_M, cy + PATCH_HALF_M)):
+                continue
+            z = np.asarray(ground.height_at(cx + du.ravel(), cy + dv.ravel()), dtype=np.float64)
+            _, gx, gy = np.linalg.lstsq(design, z, rcond=None)[0]
+            worst = max(worst, math.degrees(math.atan(math.hypot(gx, gy))))
+    return worst
 
 
 def run_dir(out: Path, scenario: str, seed: int) -> Path:
