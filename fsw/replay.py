@@ -4,14 +4,17 @@ re-simulation (recorded sensor inputs through the flight software, outputs compa
 from __future__ import annotations
 
 import argparse
-import queue
+import os
 import re
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
+
+from mcap.records import Channel
 
 from fsw.messages import Message
 from fsw.msgs.core import ClockTick
@@ -27,17 +30,45 @@ class ReplayClock(Protocol):
 
 
 class WallClock:
-    """Monotonic wall time; sleeps, then spins the last half millisecond for sub-ms punctuality."""
+    """Monotonic wall time; sleeps, then spins the last `spin_s` for sub-ms punctuality (a sleep wakes
+    up 50-100 us late on an idle machine, later on a loaded one: see `realtime_priority`)."""
+
+    def __init__(self, spin_s: float = 0.0005) -> None:
+        self.spin_s = spin_s
 
     def now(self) -> float:
         return time.perf_counter()
 
     def sleep_until(self, t: float) -> None:
         remaining = t - time.perf_counter()
-        if remaining > 0.0015:
-            time.sleep(remaining - 0.001)
+        if remaining > self.spin_s:
+            time.sleep(remaining - self.spin_s)
         while time.perf_counter() < t:
             pass
+
+
+@contextmanager
+def realtime_priority(priority: int | None) -> Iterator[None]:
+    """Run the calling thread (and the threads it starts) under SCHED_FIFO at `priority` (1-99), then
+    restore its policy. On a loaded machine a normal process wakes from its sleep milliseconds late,
+    whatever it does; a real-time one is not kept waiting by other processes. Linux; needs CAP_SYS_NICE."""
+    if priority is None:
+        yield
+        return
+    if not hasattr(os, "sched_setscheduler"):
+        raise ValueError("--rt-priority: real-time scheduling is not available on this system")
+    low, high = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not low <= priority <= high:
+        raise ValueError(f"--rt-priority must be in {low}..{high}, got {priority}")
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError as exc:
+        raise ValueError("--rt-priority: not permitted (needs root or CAP_SYS_NICE)") from exc
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, policy, param)
 
 
 def parse_time(value: str | None, first_ns: int) -> int | None:
@@ -85,8 +116,7 @@ class Replayer:
         self.publish_clock = publish_clock
         self.include = re.compile(topics) if topics else None
         self.exclude = re.compile(exclude) if exclude else None
-        first = next(iter(tf.iter_raw()), None)
-        self.first_ns = first[2].log_time if first else 0
+        self.first_ns = tf.first_log_time()
         self.start_ns = parse_time(start, self.first_ns)
         self.end_ns = parse_time(end, self.first_ns)
         self._resume = threading.Event()
@@ -125,6 +155,7 @@ class Replayer:
         return not (self.exclude is not None and self.exclude.search(topic))
 
     def run(self) -> ReplayStats:
+        self.tf.warm_up(select=self._selected_channel)
         wall_start = self.clock.now()
         while not self._stop:
             self._play_once()
@@ -134,54 +165,88 @@ class Replayer:
         self.stats.wall_s = self.clock.now() - wall_start
         return self.stats
 
-    def _read_ahead(self, out: queue.Queue[tuple[str, int, Message] | None]) -> None:
-        """Producer thread: read and decode ahead of the clock, so chunk decompression never makes a
-        message late (only the average read rate bounds the playback rate)."""
-        try:
-            for item in self.tf.iter_messages(start_ns=self.start_ns, end_ns=self.end_ns):
-                if self._stop:
-                    break
-                out.put(item)
-        finally:
-            out.put(None)
+    def _selected_channel(self, channel: Channel) -> bool:
+        return self._selected(channel.topic)
 
     def _messages(self) -> Iterator[tuple[str, int, Message]]:
-        ahead: queue.Queue[tuple[str, int, Message] | None] = queue.Queue(maxsize=50_000)
-        reader = threading.Thread(target=self._read_ahead, args=(ahead,), daemon=True)
-        reader.start()
-        while (item := ahead.get()) is not None:
-            yield item
-        reader.join()
+        """Selected messages in log-time order. Only their chunks are read, by the file's worker threads;
+        decoding happens in this thread, ahead of the deadline (see `_instants`): a reading thread of our
+        own would hold the GIL for up to the switch interval (5 ms) whenever the clock wants to publish."""
+        return self.tf.iter_messages(start_ns=self.start_ns, end_ns=self.end_ns, select=self._selected_channel)
+
+    def _instants(self) -> Iterator[tuple[int, list[tuple[str, Message]]]]:
+        """Messages grouped by log time, each group decoded in full before its deadline, so that the last
+        of a burst (70 messages at one instant) is not late by the decoding of the others."""
+        group: list[tuple[str, Message]] = []
+        group_ns = -1
+        for topic, log_time, msg in self._messages():
+            if log_time != group_ns and group:
+                yield group_ns, group
+                group = []
+            group_ns = log_time
+            group.append((topic, msg))
+        if group:
+            yield group_ns, group
 
     def _play_once(self) -> None:
+        if self.rate > 0:
+            self._play_paced()
+        else:
+            self._play_fastest()
+
+    def _play_fastest(self) -> None:
+        """Rate 0: no deadlines, so no grouping either; the same order, pause, step and clock."""
         origin_ns: int | None = None
-        origin_wall = self.clock.now()
         last_clock_ns = -1
+        publish = self.publish
+        resume = self._resume
+        stats = self.stats
         for topic, log_time, msg in self._messages():
             if self._stop:
                 return
-            if not self._selected(topic):
-                continue
+            if origin_ns is None:
+                origin_ns = log_time
+            if not resume.is_set():
+                self._wait_while_paused()
+            if self.publish_clock and log_time != last_clock_ns:
+                publish(CLOCK_TOPIC, ClockTick(tick=stats.messages, time_ns=log_time))
+                last_clock_ns = log_time
+            publish(topic, msg)
+            stats.messages += 1
+            stats.span_s = (log_time - origin_ns) * 1e-9
+
+    def _play_paced(self) -> None:
+        origin_ns: int | None = None
+        origin_wall = self.clock.now()
+        publish = self.publish
+        lateness = self.stats.lateness_s
+        for log_time, group in self._instants():
             if origin_ns is None:
                 origin_ns = log_time
                 origin_wall = self.clock.now()
-            if self.paused:
-                paused_at = self.clock.now()
-                while self.paused and not self._stop and not self._step.is_set():
-                    self._resume.wait(0.05)
-                self._step.clear()
-                origin_wall += self.clock.now() - paused_at
-            target = origin_wall + (log_time - origin_ns) * 1e-9 / self.rate if self.rate > 0 else None
-            if target is not None:
+            clock_due = self.publish_clock
+            for topic, msg in group:
+                if self._stop:
+                    return
+                if not self._resume.is_set():
+                    origin_wall += self._wait_while_paused()
+                target = origin_wall + (log_time - origin_ns) * 1e-9 / self.rate
                 self.clock.sleep_until(target)
-            if self.publish_clock and log_time != last_clock_ns:
-                self.publish(CLOCK_TOPIC, ClockTick(tick=self.stats.messages, time_ns=log_time))
-                last_clock_ns = log_time
-            self.publish(topic, msg)
-            if target is not None:
-                self.stats.lateness_s.append(self.clock.now() - target)
-            self.stats.messages += 1
+                if clock_due:
+                    publish(CLOCK_TOPIC, ClockTick(tick=self.stats.messages, time_ns=log_time))
+                    clock_due = False
+                publish(topic, msg)
+                lateness.append(self.clock.now() - target)
+                self.stats.messages += 1
             self.stats.span_s = (log_time - origin_ns) * 1e-9
+
+    def _wait_while_paused(self) -> float:
+        """Block while paused (a step lets one message through); returns how long it waited."""
+        paused_at = self.clock.now()
+        while self.paused and not self._stop and not self._step.is_set():
+            self._resume.wait(0.05)
+        self._step.clear()
+        return self.clock.now() - paused_at
 
 
 def _keyboard(replayer: Replayer) -> threading.Thread | None:
@@ -235,7 +300,8 @@ def main(args: argparse.Namespace) -> int:
     if args.interactive:
         _keyboard(replayer)
     try:
-        stats = replayer.run()
+        with realtime_priority(getattr(args, "rt_priority", None) if args.rate > 0 else None):
+            stats = replayer.run()
     except KeyboardInterrupt:
         stats = replayer.stats
     finally:
@@ -250,4 +316,4 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["Replayer", "TelemetryFileError", "WallClock", "main", "parse_time"]
+__all__ = ["Replayer", "TelemetryFileError", "WallClock", "main", "parse_time", "realtime_priority"]

@@ -1,8 +1,9 @@
 """`fsw report FILE.mcap --out DIR`: the operator's view of a drive — summary, plots, one HTML page, CSV.
 
 Plots: trajectory (truth against estimate, covariance ellipses, rocks), position error over time, slip
-(true and estimated), the mode and FDIR timeline, execution time and overruns per component. Camera
-channels are skipped without decoding, so a 100 m run reports in seconds.
+(true and estimated), the mode and FDIR timeline, execution time and overruns per component. Only the
+channels the report uses are read and decoded (one message in ten; counts come from the file's
+statistics), and the plots draw rocks and ellipses as one artist each, so a 100 m run reports in seconds.
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ import argparse
 import csv
 import html
 import json
-import math
 import re
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -24,13 +24,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import msgspec
 import numpy as np
-from matplotlib.patches import Circle, Ellipse
+from matplotlib.collections import EllipseCollection
+from mcap.records import Channel
 
-from fsw.messages import Message
+from fsw.messages import Message, type_name
 from fsw.msgs.core import GroupTiming
 from fsw.msgs.foxglove import PoseInFrame, SceneUpdate
 from fsw.msgs.nav import NavState
-from fsw.summary import MissionProbe
+from fsw.summary import DETECTIONS, FAULTS, MISSION, MODE, NAV_POSE, STOPS, TRUTH_POSE, MissionProbe
 from fsw.telemetry_file import TelemetryFile
 
 
@@ -63,17 +64,41 @@ def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
         out[prefix] = json.dumps(value) if isinstance(value, (list, tuple)) else value
 
 
+# Channels the plots and the summary read, by topic and by message type; the rest (camera images, CAN
+# frames, IMU samples, ...: nine messages in ten) is counted from the file's statistics, never decoded.
+_REPORT_TOPICS = {TRUTH_POSE, NAV_POSE, MODE, FAULTS, DETECTIONS, STOPS, MISSION}
+_REPORT_TYPES = {type_name(t) for t in (NavState, SceneUpdate, GroupTiming)}
+
+
+def report_channel(channel: Channel, csv_topics: set[str]) -> bool:
+    """Whether the report decodes this channel."""
+    topic = channel.topic
+    return (topic in _REPORT_TOPICS or topic in csv_topics or topic.startswith("/truth/slip")
+            or channel.metadata.get("fsw_type", "") in _REPORT_TYPES)
+
+
 def gather(tf: TelemetryFile, csv_topics: set[str]) -> ReportData:
+    """One pass over the channels the report needs. A damaged file has no statistics: every message is
+    then read to be counted, and only the needed ones decoded."""
     data = ReportData()
-    for schema, channel, message in tf.iter_raw():
+    counts = tf.topic_counts()
+    if counts is not None:
+        data.counts.update(counts)
+    wanted: dict[int, bool] = {}
+    select = None if counts is None else (lambda channel: report_channel(channel, csv_topics))
+    for channel, seq, log_time, _publish, raw in tf.iter_records(select=select):
         topic = channel.topic
-        data.counts[topic] += 1
-        if channel.message_encoding != "json":
+        if counts is None:
+            data.counts[topic] += 1
+        needed = wanted.get(channel.id)
+        if needed is None:
+            needed = wanted[channel.id] = channel.message_encoding == "json" and report_channel(channel, csv_topics)
+        if not needed:
             continue
-        msg = tf.decode(schema, channel, message)
+        msg = tf.decode_record(None, channel, seq, log_time, raw)
         if msg is None:
             continue
-        t = message.log_time * 1e-9
+        t = log_time * 1e-9
         data.probe.record(topic, msg)
         if topic in csv_topics:
             row: dict[str, Any] = {"log_time_s": t}
@@ -120,24 +145,18 @@ def _save(fig: Any, path: Path) -> str:
 
 def plot_trajectory(data: ReportData, out: Path) -> str:
     fig, ax = plt.subplots(figsize=(7, 6))
-    for x, y, d in data.rocks.values():
-        ax.add_patch(Circle((x, y), d / 2, color="saddlebrown", alpha=0.5, lw=0))
+    if data.rocks:
+        rocks = np.array(list(data.rocks.values()), dtype=float)
+        ax.add_collection(EllipseCollection(rocks[:, 2], rocks[:, 2], np.zeros(len(rocks)), units="xy",
+                                            offsets=rocks[:, :2], offset_transform=ax.transData,
+                                            facecolors="saddlebrown", alpha=0.5, linewidths=0))
     if data.truth:
-        tx, ty = zip(*[(x, y) for _, x, y in data.truth], strict=True)
-        ax.plot(tx, ty, "k-", lw=1.5, label="truth")
+        truth = np.array(data.truth)
+        ax.plot(truth[:, 1], truth[:, 2], "k-", lw=1.5, label="truth")
     if data.nav:
-        nx, ny = zip(*[(x, y) for _, x, y in data.nav], strict=True)
-        ax.plot(nx, ny, "C0--", lw=1.2, label="estimate")
-    nav_t = [t for t, _, _ in data.nav]
-    for t, _, cov in data.ellipses:
-        if not data.nav or not np.all(np.isfinite(cov)):
-            continue
-        j = min(range(len(nav_t)), key=lambda k: abs(nav_t[k] - t))
-        vals, vecs = np.linalg.eigh(cov)
-        vals = np.clip(vals, 0, None)
-        angle = math.degrees(math.atan2(vecs[1, 1], vecs[0, 1]))
-        ax.add_patch(Ellipse((data.nav[j][1], data.nav[j][2]), 2 * 3 * math.sqrt(vals[1]), 2 * 3 * math.sqrt(vals[0]),
-                             angle=angle, fill=False, color="C0", alpha=0.6))
+        nav = np.array(data.nav)
+        ax.plot(nav[:, 1], nav[:, 2], "C0--", lw=1.2, label="estimate")
+        _add_covariance_ellipses(ax, nav, data.ellipses)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
@@ -146,6 +165,23 @@ def plot_trajectory(data: ReportData, out: Path) -> str:
         ax.legend(loc="best")
     ax.grid(alpha=0.3)
     return _save(fig, out / "trajectory.png")
+
+
+def _add_covariance_ellipses(ax: Any, nav: np.ndarray, ellipses: list[tuple[float, float, np.ndarray]]) -> None:
+    """3-sigma ellipses of the position covariance, each at the estimate nearest in time, as one artist."""
+    kept = [(t, cov) for t, _, cov in ellipses if np.all(np.isfinite(cov))]
+    if not kept:
+        return
+    times = np.array([t for t, _ in kept])
+    vals, vecs = np.linalg.eigh(np.array([cov for _, cov in kept]))
+    vals = np.clip(vals, 0.0, None)
+    after = np.clip(np.searchsorted(nav[:, 0], times), 0, len(nav) - 1)
+    before = np.clip(after - 1, 0, len(nav) - 1)
+    nearest = np.where(np.abs(nav[before, 0] - times) <= np.abs(nav[after, 0] - times), before, after)
+    angles = np.degrees(np.arctan2(vecs[:, 1, 1], vecs[:, 0, 1]))
+    ax.add_collection(EllipseCollection(6 * np.sqrt(vals[:, 1]), 6 * np.sqrt(vals[:, 0]), angles, units="xy",
+                                        offsets=nav[nearest, 1:3], offset_transform=ax.transData,
+                                        facecolors="none", edgecolors="C0", alpha=0.6))
 
 
 def plot_error(data: ReportData, out: Path) -> str:
@@ -273,7 +309,7 @@ def make_report(file: str | Path, out: str | Path, csv_topics: list[str] | None 
     run = tf.metadata().get("run", {}) if tf.seekable else {}
     summary.update({"scenario": run.get("label", ""), "seed": run.get("seed"),
                     "sim_time_s": round(max([t for t, _, _ in data.truth] + [0.0]), 3),
-                    "messages_in_file": tf.stats.messages, "recovered": tf.stats.recovered,
+                    "messages_in_file": sum(data.counts.values()), "recovered": tf.stats.recovered,
                     "recovery_note": tf.stats.stopped_reason, "topics": dict(data.counts)})
     images = [plot_trajectory(data, out), plot_error(data, out), plot_slip(data, out), plot_timeline(data, out),
               plot_timing(data, out)]

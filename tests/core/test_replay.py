@@ -133,3 +133,48 @@ def test_copy_of_file_replays_identically(toy_mcap, tmp_path):
     a = [(t, _bytes(m)) for t, _, m in TelemetryFile(toy_mcap).iter_messages()]
     b = [(t, _bytes(m)) for t, _, m in TelemetryFile(copy).iter_messages()]
     assert a == b and len(a) == 1220
+
+
+class CountingFile(TelemetryFile):
+    """Counts the messages read (decoded) from the file, to see when and whether they are read."""
+
+    read = 0
+
+    def iter_messages(self, *args, **kwargs):
+        for item in super().iter_messages(*args, **kwargs):
+            self.read += 1
+            yield item
+
+
+def test_each_instant_is_decoded_before_its_first_message_is_published(toy_mcap):
+    tf = CountingFile(toy_mcap)
+    published: list[tuple[int, int]] = []
+    r = Replayer(tf, lambda t, m: published.append((m.header.stamp_ns, tf.read)), rate=1.0, clock=FakeClock(),
+                 publish_clock=False)
+    r.run()
+    stamps = [s for s, _ in published]
+    last_of_instant = {s: i for i, s in enumerate(stamps)}
+    assert len(published) == 1220 and len(last_of_instant) < 1220
+    assert all(read >= last_of_instant[stamp] + 1 for stamp, read in published)
+
+
+def test_unselected_topics_are_never_decoded(toy_mcap):
+    tf = CountingFile(toy_mcap)
+    r = Replayer(tf, lambda t, m: None, rate=0.0, topics="^/counter/", exclude="total", clock=FakeClock(),
+                 publish_clock=False)
+    stats = r.run()
+    assert stats.messages == 500 and tf.read == 500 and tf.stats.messages == 500
+
+
+def test_realtime_priority_checks_its_argument():
+    from fsw.replay import realtime_priority
+
+    with realtime_priority(None):
+        pass
+    with pytest.raises(ValueError, match="--rt-priority"), realtime_priority(1000):
+        pass
+
+
+def test_cli_rt_priority_out_of_range_is_a_usage_error(toy_mcap, capsys):
+    assert main(["replay", str(toy_mcap), "--rate", "50", "--rt-priority", "1000", "--no-progress"]) == 2
+    assert "--rt-priority must be in" in capsys.readouterr().err

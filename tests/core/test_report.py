@@ -63,3 +63,22 @@ def test_page_loads_in_headless_chromium_without_console_errors(report_dir):
     assert problems == []
     assert len(sizes) == 5 and all(ok and width > 100 for ok, width in sizes)
     assert (rep / "screenshot.png").stat().st_size > 10_000
+
+
+def test_report_on_a_truncated_file_counts_what_was_recovered(tmp_path):
+    from fsw.cli import DEPLOYMENTS_DIR
+    from fsw.report import make_report
+    from fsw.telemetry_file import TelemetryFile
+
+    small_chunks = tmp_path / "toy_small_chunks.toml"
+    small_chunks.write_text((DEPLOYMENTS_DIR / "toy.toml").read_text() + "\n[recorder]\nchunk_size = 16384\n")
+    assert main(["run", "--deployment", str(small_chunks), "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    data = (tmp_path / "run" / "telemetry.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    summary = make_report(cut, tmp_path / "report", ["/counter/count"])
+    recovered = list(TelemetryFile(cut).iter_records())
+    assert summary["recovered"] is True and 0 < summary["messages_in_file"] == len(recovered) < 1220
+    assert summary["topics"]["/counter/count"] == sum(1 for c, *_ in recovered if c.topic == "/counter/count")
+    with (tmp_path / "report" / "counter_count.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == summary["topics"]["/counter/count"]
