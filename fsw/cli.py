@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--interactive", action="store_true", help="space pauses, s steps, q quits")
     replay.add_argument("--resim", action="store_true",
                         help="re-simulate: feed recorded sensor inputs through the flight software and compare")
+    replay.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                        help="replay under SCHED_FIFO priority N (Linux, needs CAP_SYS_NICE): sub-ms timing on a "
+                             "loaded machine")
     replay.add_argument("--no-progress", action="store_true")
     replay.set_defaults(func=_delegate("fsw.replay"))
 

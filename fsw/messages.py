@@ -8,6 +8,7 @@ decoded without copying). Telemetry uses JSON with a JSON schema derived from th
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from typing import Any, ClassVar, TypeVar
@@ -162,13 +163,19 @@ def decode_json(data: bytes | str, typ: type[M], where: str = "") -> M:
             raise MessageDecodeError(typ.__name__, str(exc), where) from exc
         try:
             raw = msgspec.json.decode(data)
-            fixed = _nulls_to_nan(raw, msgspec.inspect.type_info(typ))
+            fixed = _nulls_to_nan(raw, _type_info(typ))
             result = msgspec.convert(fixed, typ, dec_hook=_dec_hook)
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc2:
             raise MessageDecodeError(typ.__name__, str(exc2), where) from exc2
     except (msgspec.DecodeError, ValueError, TypeError) as exc:
         raise MessageDecodeError(typ.__name__, str(exc), where) from exc
     return result
+
+
+@functools.cache
+def _type_info(typ: type) -> msgspec.inspect.Type:
+    """msgspec's description of a message type, once per type (it costs ~0.5 ms)."""
+    return msgspec.inspect.type_info(typ)
 
 
 def _accepts_none(t: msgspec.inspect.Type) -> bool:
