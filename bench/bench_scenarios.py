@@ -171,7 +171,7 @@ def print_table(results: list[RunResult]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=["rockfield", "default", "long"])
-    parser.add_argument("--seeds", type=int, default=10, help="seeds per scenario, from the scenario's own")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per scenario, from the scenario's own")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("/tmp/bench_scenarios"))
     args = parser.parse_args()
