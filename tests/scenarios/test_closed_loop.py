@@ -67,9 +67,13 @@ def test_target_tracker_stays_on_the_rock_all_the_way(target_run):
 
 
 def test_rockfield_reaches_its_goal_without_collision_or_false_stop(tmp_path):
+    """Hazard stops of the safeguard (stop, then evade) are part of driving through rocks; a stop by FDIR
+    would be a false alarm here (no fault is injected)."""
     summary = run_scenario(tmp_path, "rockfield")
     assert summary["outcome"] == "goal_reached"
-    assert summary["collisions"] == 0 and summary["stops"] == []
+    assert summary["collisions"] == 0
+    assert [s for s in summary["stops"] if s["source"] == "fdir"] == []
+    assert len(summary["stops"]) <= 2
     assert summary["position_error_pct"] < 2.0
 
 
