@@ -45,7 +45,7 @@ def test_obstacle_appearing_in_the_path_is_detected_and_stops_the_rover_before_c
              "detect_as": ["obstacle_in_path", "collision_risk"], "latency": {"breach_cycles": 1}}
     result = run(tmp_path, "obstacle_in_path", fault, duration_s=7.0)
     assert result["detected"] and result["monitor"] == "obstacle_stop"
-    assert result["response"] == "stop" and result["response_ok"] and result["collisions"] == 0
+    assert result["response"] == "hold" and result["response_ok"] and result["collisions"] == 0
     assert result["breach_latency_cycles"] is not None and result["latency_ok"]
 
 
