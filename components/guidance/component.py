@@ -446,9 +446,11 @@ class Guidance(Component):
         ctx.tlm(self.distance_to_goal_m, math.hypot(goal[0] - pose.x, goal[1] - pose.y) if goal else math.inf)
 
     def _arrived(self, ctx: StepContext, pose: RoverPose, track: TargetTrack | None) -> bool:
-        """Goal within tolerance, end of a goal-less trajectory, or the target at stop range (with the
-        target in view and no explicit goal, only its range counts: the stand-off point is a guess)."""
-        if track is not None and track.range_m <= self.p.stop_range_m:
+        """Goal within tolerance, end of a goal-less trajectory, or, with no explicit goal, the target at
+        stop range (then only its range counts: the stand-off point is a guess). An explicit goal is the
+        operators' stand-off point and wins: the tracker's range is biased by the ground in its box, and
+        stopping on it left `default` 0.5-0.6 m short of a 0.5 m goal."""
+        if track is not None and self.goal is None and track.range_m <= self.p.stop_range_m:
             self._stop_for(ctx, "target_reached", f"science target at {track.range_m:.2f} m "
                            f"(stop range {self.p.stop_range_m:.2f} m)")
             return True
