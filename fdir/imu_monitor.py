@@ -109,7 +109,7 @@ class ConsistencyLimits:
     window_s: float = 1.0
     min_imu_samples: int = 20
     min_wheel_samples: int = 10
-    yaw_abs_tol_rad_s: float = 0.02
+    yaw_abs_tol_rad_s: float = 0.03
     yaw_rel_tol: float = 0.35
     max_tilt_rate_rad_s: float = 0.2
     still_wheel_rad_s: float = 0.01
@@ -203,7 +203,9 @@ class ImuMonitorParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=
     window_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 1.0
     min_imu_samples: Annotated[int, msgspec.Meta(ge=1)] = 20
     min_wheel_samples: Annotated[int, msgspec.Meta(ge=1)] = 10
-    yaw_abs_tol_rad_s: Positive = 0.02
+    yaw_abs_tol_rad_s: Positive = 0.03
+    """Absolute yaw-rate tolerance: terrain turns the body by up to ~0.021 rad/s that the wheels do not see
+    (a slip-patch skid on `default` seed 3 tripped 0.02); a 0.05 rad/s bias step still reads 1.7x over."""
     yaw_rel_tol: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.35
     max_tilt_rate_rad_s: Positive = 0.2
     outlier_m_s: Positive = 0.03

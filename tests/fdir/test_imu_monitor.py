@@ -97,13 +97,21 @@ def test_nominal_turns_with_slip_and_a_small_bias_are_consistent(odo_yaw, slip, 
     assert result.yaw_inconsistency < 1.0 and not result.still and result.rest_inconsistency is None
 
 
-@given(st.floats(0.04, 0.5), st.floats(-0.05, 0.05), st.sampled_from([-1.0, 1.0]))
+@given(st.floats(0.05, 0.5), st.floats(-0.04, 0.04), st.sampled_from([-1.0, 1.0]))
 def test_a_bias_step_while_driving_straight_or_compensating_is_inconsistent(bias, odo_yaw, sign):
     check = ImuConsistency(ConsistencyLimits())
     feed(check, 0.0, 1.5, gyro_z=odo_yaw + sign * bias, odo_yaw=odo_yaw)
     result = check.evaluate()
     assert result is not None and result.yaw_inconsistency is not None and result.yaw_inconsistency > 1.0
     assert result.yaw_residual_rad_s == pytest.approx(sign * bias, abs=0.002)
+
+
+def test_a_terrain_skid_the_wheels_do_not_see_is_not_a_bias():
+    """`default` seed 3: the body turned at 0.021 rad/s on a slip patch while the wheels drove straight."""
+    check = ImuConsistency(ConsistencyLimits())
+    feed(check, 0.0, 1.5, gyro_z=-0.021, odo_yaw=0.0)
+    result = check.evaluate()
+    assert result is not None and result.yaw_inconsistency is not None and result.yaw_inconsistency < 0.8
 
 
 def test_the_window_follows_a_step_in_about_half_a_window():
@@ -204,7 +212,7 @@ def test_monitor_publishes_consistency_telemetry_and_flags_a_bias():
     assert h.telemetry("odometry_yaw_rate_rad_s")[-1] == pytest.approx(0.1)
     assert h.telemetry("excluded_wheel")[-1] == "" and h.telemetry("still")[-1] is False
     drive(h, 1.5, gyro_z=0.05, w=0.0)
-    assert h.telemetry("yaw_inconsistency")[-1] > 2.0
+    assert h.telemetry("yaw_inconsistency")[-1] > 1.5
     assert h.telemetry("yaw_residual_rad_s")[-1] == pytest.approx(0.05)
 
 
