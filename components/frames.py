@@ -1,4 +1,5 @@
-"""Frame conventions shared by the navigation components: angles, quaternions and the NavCam mounting.
+"""Frame conventions shared by the navigation components: angles, quaternions, the NavCam mounting and
+the time a message refers to.
 
 Body frame: x forward, y left, z up. Camera frame: x right, y down, z forward. Message quaternions are
 (x, y, z, w), body to world (Foxglove's order). One definition here so that visual odometry, the tracker,
@@ -11,6 +12,9 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+
+from fsw.msgs.nav import NavState
+from fsw.msgs.sensors import Image
 
 Array = NDArray[np.float64]
 
@@ -40,3 +44,9 @@ def body_from_camera(pitch_down_rad: float) -> Array:
     z_axis = np.array([c, 0.0, -s])
     x_axis = np.array([0.0, -1.0, 0.0])
     return np.column_stack([x_axis, np.cross(z_axis, x_axis), z_axis])
+
+
+def stamp_ns(msg: Image | NavState) -> int:
+    """The time a message refers to: its `timestamp` when set, else its header stamp."""
+    stamp = msg.timestamp.to_ns()
+    return stamp if stamp > 0 else msg.header.stamp_ns

@@ -44,7 +44,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from components.frames import body_from_camera, rotation_from_quaternion, wrap_angle
+from components.frames import body_from_camera, rotation_from_quaternion, stamp_ns, wrap_angle
 from components.tracker.params import TrackerParams, TrackState
 from components.tracker.tracker import TargetTracker
 from components.tracker.validation import BBox
@@ -401,12 +401,6 @@ def find_again(frame: Gray, appearance: Appearance, projection: Projection, sear
 
 
 # -- frames ------------------------------------------------------------------------------------------
-
-
-def stamp_ns(msg: Image | NavState) -> int:
-    """The time a message refers to: its `timestamp` when set, else its header stamp."""
-    stamp = msg.timestamp.to_ns()
-    return stamp if stamp > 0 else msg.header.stamp_ns
 
 
 def image_problem(image: Image, camera: Intrinsics) -> str:

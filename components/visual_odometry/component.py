@@ -32,7 +32,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from components.frames import body_from_camera, rotation_from_quaternion
+from components.frames import body_from_camera, rotation_from_quaternion, stamp_ns
 from components.visual_odometry.mono import mono_ground_vo
 from components.visual_odometry.result import VOParams, VOResult
 from components.visual_odometry.stereo import stereo_vo
@@ -180,12 +180,6 @@ class AttitudeHistory:
 
 
 # -- frames ------------------------------------------------------------------------------------------
-
-
-def stamp_ns(msg: Image | NavState) -> int:
-    """The time a message refers to: its `timestamp` when set, else its header stamp."""
-    stamp = msg.timestamp.to_ns()
-    return stamp if stamp > 0 else msg.header.stamp_ns
 
 
 def image_problem(image: Image) -> str:
