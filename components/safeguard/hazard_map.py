@@ -3,8 +3,9 @@
 The pixels are back-projected to 3-D points in the rover body frame (x forward, y left, z up, origin on
 the ground under the rover centre), levelled with the body's roll and pitch when given (so a slope's
 tilt is measured from gravity, not from the rover's own lean) and binned into square cells on the
-ground; each cell is summarised by its point centroid and median height (the median shrugs off stereo
-mismatches). Each cell is then
+ground; each cell is summarised by its point centroid and a quantile of its heights
+(`cell_height_quantile`: the median shrugs off stereo mismatches but reads a rock top low, a higher
+quantile keeps most of the top). Each cell is then
 judged over patches around it, as MER's GESTALT does with rover-sized patches:
 
 - a least-squares plane z = a + b x + c y is fitted to the cell heights of a rover-sized patch (7x7
@@ -93,7 +94,8 @@ class HazardLimits:
     close to the one the body would take there); step and
     roughness are taken over the cells within `step_radius_cells` (1: 3x3) about that plane. A cell
     counts when it holds `min_cell_points` points; it is known when it counts and so do `min_cells` of
-    its plane patch."""
+    its plane patch. A cell's height is the `cell_height_quantile` of its points' heights (0.5: the
+    median)."""
 
     max_step_m: float = 0.3
     max_tilt_deg: float = 25.0
@@ -103,6 +105,7 @@ class HazardLimits:
     min_cells: int = 10
     plane_radius_cells: int = 3
     step_radius_cells: int = 1
+    cell_height_quantile: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("max_step_m", "max_tilt_deg", "max_roughness_m"):
@@ -111,6 +114,8 @@ class HazardLimits:
                 raise ValueError(f"HazardLimits.{name} must be a finite number > 0, got {value}")
         if not 0 <= self.safe_fraction < 1:
             raise ValueError(f"HazardLimits.safe_fraction must be in [0, 1), got {self.safe_fraction}")
+        if not 0.0 <= self.cell_height_quantile <= 1.0:
+            raise ValueError(f"HazardLimits.cell_height_quantile must be in [0, 1], got {self.cell_height_quantile}")
         if self.min_cell_points < 1:
             raise ValueError(f"HazardLimits.min_cell_points must be >= 1, got {self.min_cell_points}")
         for name in ("plane_radius_cells", "step_radius_cells"):
@@ -235,11 +240,12 @@ def _goodness(value: FloatArray, limit: float, safe_fraction: float) -> FloatArr
     return np.clip((limit - value) / (limit - safe), 0.0, 1.0)
 
 
-def _cell_medians(flat: NDArray[np.int64], z: FloatArray, n_cells: int) -> FloatArray:
-    """Median of `z` per cell index (NaN for empty cells), by one sort on cell + normalised height."""
-    medians = np.full(n_cells, np.nan)
+def _cell_quantiles(flat: NDArray[np.int64], z: FloatArray, n_cells: int, q: float) -> FloatArray:
+    """The `q` quantile of `z` per cell index (linear between order statistics, as numpy's default; NaN
+    for empty cells), by one sort on cell + normalised height."""
+    quantiles = np.full(n_cells, np.nan)
     if len(z) == 0:
-        return medians
+        return quantiles
     low_z, span = float(z.min()), float(np.ptp(z))
     key = flat + 0.999 * (z - low_z) / (span if span > 0 else 1.0)
     order = np.argsort(key, kind="stable")
@@ -247,17 +253,20 @@ def _cell_medians(flat: NDArray[np.int64], z: FloatArray, n_cells: int) -> Float
     z_sorted = z[order]
     starts = np.flatnonzero(np.r_[True, cells_sorted[1:] != cells_sorted[:-1]])
     counts = np.diff(np.r_[starts, len(z_sorted)])
-    low = z_sorted[starts + (counts - 1) // 2]
-    high = z_sorted[starts + counts // 2]
-    medians[cells_sorted[starts]] = 0.5 * (low + high)
-    return medians
+    rank = q * (counts - 1)
+    below = np.floor(rank).astype(np.int64)
+    above = np.minimum(below + 1, counts - 1)
+    frac = rank - below
+    quantiles[cells_sorted[starts]] = (1.0 - frac) * z_sorted[starts + below] + frac * z_sorted[starts + above]
+    return quantiles
 
 
 def hazard_cells_from_points(points: np.ndarray, *, grid: HazardGrid | None = None,
                              limits: HazardLimits | None = None) -> HazardCells:
     """Judge every cell of `grid` from body-frame points (N, 3): step, tilt, roughness and goodness.
 
-    Each cell is summarised by its point centroid (x, y) and median height (robust to stereo outliers);
+    Each cell is summarised by its point centroid (x, y) and the `limits.cell_height_quantile` of its
+    heights (robust to stereo outliers below 1);
     the patch plane is fitted to the known cells of the patch, and step/roughness are the range/RMS of
     their heights about it.
     """
@@ -280,7 +289,7 @@ def hazard_cells_from_points(points: np.ndarray, *, grid: HazardGrid | None = No
     with np.errstate(divide="ignore", invalid="ignore"):
         cx = np.bincount(flat, weights=pts[:, 0], minlength=n_cells).reshape(rows, cols) / count
         cy = np.bincount(flat, weights=pts[:, 1], minlength=n_cells).reshape(rows, cols) / count
-    cz = _cell_medians(flat, pts[:, 2], n_cells).reshape(rows, cols)
+    cz = _cell_quantiles(flat, pts[:, 2], n_cells, limits.cell_height_quantile).reshape(rows, cols)
     w = cell_ok.astype(np.float64)
     x = np.where(cell_ok, cx, 0.0)
     y = np.where(cell_ok, cy, 0.0)

@@ -34,13 +34,15 @@ Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 
 
 class StereoHazardsParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Matching (`num_disparities`, `block_size`, `sgbm_mode`, `max_width`), the left camera's mount
-    (rig centre `rig_x_m`/`rig_y_m`, `camera_height_m`, `pitch_down_deg`; the left camera sits half a
+    """Matching (`num_disparities`, `block_size`, `sgbm_mode`, `max_width`), the left camera's mount (rig
+    centre `rig_x_m`/`rig_y_m`, `camera_height_m`, `pitch_down_deg`; the left camera sits half a
     baseline left of the rig centre), the grid (`resolution_m`, `x_min_m`..`x_max_m`, `half_width_m`),
-    the hazard limits, and the pixel sampling (`stride`; `near_stride` below the image centre, where the
-    near ground gives hundreds of pixels per cell). Defaults: the 2 m mast NavCam of
-    `hil_sim.camera.navcam_rig`, whose view reaches the ground 1.27 m ahead: cells nearer than `x_min_m`
-    would hold only stray points."""
+    the hazard limits, the height that stands for a cell (`cell_height_quantile` of its points; SGBM
+    reads a rock's top low, by a quarter at the median, but higher quantiles raise climbable rocks and
+    rough ground as much as the rocks that matter: bench/bench_hazard_step.py), and the pixel sampling
+    (`stride`; `near_stride` below the image centre, where the near ground gives hundreds of pixels per
+    cell). Defaults: the 2 m mast NavCam of `hil_sim.camera.navcam_rig`, whose view reaches the ground
+    1.27 m ahead: cells nearer than `x_min_m` would hold only stray points."""
 
     max_width: Annotated[int, msgspec.Meta(ge=32, le=4096)] = 256
     num_disparities: Annotated[int, msgspec.Meta(ge=16, le=256, multiple_of=16)] = 48
@@ -62,6 +64,7 @@ class StereoHazardsParams(Params, frozen=True, kw_only=True, forbid_unknown_fiel
     safe_fraction: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.5
     min_cell_points: Annotated[int, msgspec.Meta(ge=1)] = 3
     min_cells: Annotated[int, msgspec.Meta(ge=3)] = 10
+    cell_height_quantile: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.5
     stride: Annotated[int, msgspec.Meta(ge=1, le=8)] = 1
     near_stride: Annotated[int, msgspec.Meta(ge=1, le=8)] = 2
     max_pair_skew_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.02
@@ -105,7 +108,8 @@ class StereoHazards(Component):
                                half_width_m=p.half_width_m)
         self.limits = HazardLimits(max_step_m=p.max_step_m, max_tilt_deg=p.max_tilt_deg,
                                    max_roughness_m=p.max_roughness_m, safe_fraction=p.safe_fraction,
-                                   min_cell_points=p.min_cell_points, min_cells=p.min_cells)
+                                   min_cell_points=p.min_cell_points, min_cells=p.min_cells,
+                                   cell_height_quantile=p.cell_height_quantile)
         self.last_pair: tuple[int, int] | None = None
         self.count = 0
 

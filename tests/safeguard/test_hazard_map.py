@@ -7,12 +7,15 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from components.safeguard.hazard_map import (
     CameraMount,
     HazardCells,
     HazardGrid,
     HazardLimits,
+    _cell_quantiles,
     depth_from_disparity,
     hazard_cells_from_points,
     hazard_map_from_depth,
@@ -152,3 +155,37 @@ def test_levelling_with_the_body_attitude_measures_slopes_against_gravity() -> N
     level = hazard(depth, attitude=(0.0, pitch))
     assert np.nanmedian(body.tilt_deg) == pytest.approx(4.0, abs=0.3)
     assert np.nanmedian(level.tilt_deg) == pytest.approx(12.0, abs=0.3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.floats(-2.0, 2.0, allow_nan=False)), min_size=1, max_size=60),
+       st.floats(0.0, 1.0))
+def test_cell_quantiles_match_numpy_per_cell(samples: list[tuple[int, float]], q: float) -> None:
+    flat = np.array([cell for cell, _ in samples], dtype=np.int64)
+    z = np.array([height for _, height in samples])
+    got = _cell_quantiles(flat, z, 6, q)
+    for cell in range(6):
+        heights = z[flat == cell]
+        if len(heights) == 0:
+            assert np.isnan(got[cell])
+        else:
+            assert got[cell] == pytest.approx(float(np.quantile(heights, q)), abs=1e-9)
+
+
+def test_a_high_cell_quantile_reads_a_peaked_rock_taller_than_the_median() -> None:
+    """A peaked rock's top cell holds its summit and its flanks (as SGBM's smoothed view of a dome does):
+    the median reads it low."""
+    xs, ys = np.meshgrid(np.arange(2.005, 5.0, 0.01), np.arange(-1.495, 1.5, 0.01), indexing="ij")
+    radius, height = 0.3, 0.3
+    r = np.hypot(xs - 3.5, ys - 0.1)
+    zs = height * np.clip(1.0 - r / radius, 0.0, 1.0)
+    points = np.column_stack([xs.ravel(), ys.ravel(), zs.ravel()])
+    steps = {q: float(np.nanmax(hazard_cells_from_points(points, limits=HazardLimits(cell_height_quantile=q)).step_m))
+             for q in (0.5, 0.75, 1.0)}
+    assert steps[0.5] < steps[0.75] < steps[1.0] <= height + 1e-9
+    assert steps[0.75] > 1.08 * steps[0.5]
+
+
+def test_cell_height_quantile_outside_zero_to_one_is_refused() -> None:
+    with pytest.raises(ValueError, match="cell_height_quantile"):
+        HazardLimits(cell_height_quantile=1.5)
