@@ -34,7 +34,7 @@ from components.safeguard.hazard_map import CameraMount, HazardGrid, HazardLimit
 from components.safeguard.stereo import SgbmSettings, StereoMatcher
 from components.safeguard.stereo_component import StereoHazardsParams
 from hil_sim import scenario as scenarios
-from hil_sim.camera import navcam_rig, rotation_world_from_body
+from hil_sim.camera import hazcam_rig, navcam_rig, rotation_world_from_body
 from hil_sim.render import render_rig, sun_direction, warmup
 from hil_sim.terrain import Rock
 
@@ -80,6 +80,20 @@ def print_separation(q: float, per_rock: dict[tuple[float, float], list[float]],
               f"under 0.2 m {low:>7}")
 
 
+def print_blocked_rocks(q: float, per_rock: dict[tuple[float, float], list[float]], rocks: list[Rock]) -> None:
+    """Rocks blocked by the step, tilt and roughness limits together, by true height class."""
+    heights = {(r.x, r.y): r.height for r in rocks}
+    blocked = [(heights[key], statistics.median(v) < BLOCK_BELOW) for key, v in per_rock.items()]
+
+    def share(low: float, high: float) -> str:
+        group = [b for h, b in blocked if low <= h < high]
+        return f"{sum(group)}/{len(group)}"
+
+    label = "median" if q == 0.5 else "max" if q == 1.0 else f"q{q:.2f}"
+    print(f"{label:>12} blocked: over 0.28 m {share(CLIMB_M, 9.0):>7}   0.2-0.28 m {share(0.2, CLIMB_M):>7}   "
+          f"under 0.2 m {share(0.0, 0.2):>7}")
+
+
 def _caught(medians: list[tuple[float, float]], low: float, high: float, threshold: float) -> str:
     group = [m for h, m in medians if low <= h < high]
     return f"{sum(m > threshold for m in group)}/{len(group)}"
@@ -95,6 +109,8 @@ def main() -> None:
     parser.add_argument("--block-size", type=int, help="SGBM block size (default: the safeguard's)")
     parser.add_argument("--max-step", type=float, help="step limit, m (default: the safeguard's)")
     parser.add_argument("--max-roughness", type=float, help="roughness limit, m (default: the safeguard's)")
+    parser.add_argument("--rig", choices=("navcam", "hazcam"), default="navcam",
+                        help="the mast NavCam (2 m, the safeguard's) or the low front HazCam (0.8 m)")
     parser.add_argument("--size", type=int, default=256, help="NavCam render and matching width, px")
     parser.add_argument("--dump", type=Path, help="write every reading per rock to this JSON file")
     parser.add_argument("--quantiles", type=float, nargs="+", default=[0.5, 0.75, 0.9, 1.0])
@@ -110,7 +126,7 @@ def main() -> None:
         p = msgspec.structs.replace(p, max_step_m=args.max_step)
     if args.max_roughness is not None:
         p = msgspec.structs.replace(p, max_roughness_m=args.max_roughness)
-    rig = navcam_rig(args.size, args.size)
+    rig = navcam_rig(args.size, args.size) if args.rig == "navcam" else hazcam_rig(args.size, args.size)
     p = msgspec.structs.replace(p, max_width=args.size, num_disparities=16 * math.ceil(p.num_disparities * args.size
                                                                                         / 256 / 16))
     matcher = StereoMatcher(SgbmSettings(num_disparities=p.num_disparities, block_size=p.block_size, mode=p.sgbm_mode))
@@ -119,7 +135,7 @@ def main() -> None:
                         safe_fraction=p.safe_fraction, min_cell_points=p.min_cell_points, min_cells=p.min_cells)
     intr = rig.intrinsics
     mount = CameraMount(height_m=rig.mount_position_body[2], pitch_down_rad=rig.pitch_down_rad,
-                        y_m=0.5 * rig.baseline_m)
+                        x_m=rig.mount_position_body[0], y_m=0.5 * rig.baseline_m)
     rng = np.random.default_rng(0)
     rocks = [r for r in terrain.rocks if r.height > CLIMB_M]
     climbable = [r for r in terrain.rocks if args.min_height <= r.height <= CLIMB_M]
@@ -129,6 +145,7 @@ def main() -> None:
     rocks += climbable
     readings: dict[float, list[Reading]] = {q: [] for q in args.quantiles}
     per_rock: dict[tuple[float, float, float], list[float]] = {}
+    per_rock_goodness: dict[tuple[float, float, float], list[float]] = {}
     for rock in rocks:
         for distance in DISTANCES_M:
             for heading_deg in HEADINGS_DEG:
@@ -158,6 +175,7 @@ def main() -> None:
                         continue
                     readings[q].append((rock.height, float(np.nanmax(step)), float(np.nanmin(good))))
                     per_rock.setdefault((q, rock.x, rock.y), []).append(float(np.nanmax(step)))
+                    per_rock_goodness.setdefault((q, rock.x, rock.y), []).append(float(np.nanmin(good)))
     views = len(DISTANCES_M) * len(HEADINGS_DEG)
     print(f"{args.scenario}: every rock over {CLIMB_M} m and {len(climbable)} of {args.min_height}-{CLIMB_M} m, "
           f"{views} views each (2-4 m, 3 headings)")
@@ -168,6 +186,9 @@ def main() -> None:
     print("\nper rock (median reading over its views): caught above each threshold on the reading")
     for q in args.quantiles:
         print_separation(q, {k[1:]: v for k, v in per_rock.items() if k[0] == q}, rocks)
+    print(f"\nper rock, as the limits judge it (median over its views of the lowest goodness < {BLOCK_BELOW}):")
+    for q in args.quantiles:
+        print_blocked_rocks(q, {k[1:]: v for k, v in per_rock_goodness.items() if k[0] == q}, rocks)
     if args.dump:
         heights = {(r.x, r.y): r.height for r in rocks}
         args.dump.write_text(json.dumps([{"q": q, "height": heights[(x, y)], "steps": v}

@@ -33,8 +33,10 @@ from fsw import deployment as deployment_mod
 from fsw.runtime import System
 from fsw.scheduler import RateGroup, Runner
 from hil_sim import scenario as scenario_mod
+from hil_sim.sensors import StereoCamera
 
 RECORDER = "recorder"
+RENDER = "sim: camera rendering"
 PROBE = "mission probe"
 SCHEDULER = "scheduler"
 SETUP = "setup (first steps)"
@@ -47,6 +49,7 @@ class Budget:
     wall_ns: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     cpu_ns: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     tap_ns: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    inner_cpu_ns: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     steps: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     current: str = SCHEDULER
 
@@ -60,6 +63,24 @@ def _timed_tap(tap: Callable[[str, Any], None], row: str, budget: Budget) -> Cal
         spent = time.perf_counter_ns() - start
         budget.wall_ns[row] += spent
         budget.tap_ns[budget.current] += spent
+
+    return timed
+
+
+def _timed_capture(capture: Callable[..., Any], budget: Budget) -> Callable[..., Any]:
+    """`StereoCamera.capture` (rendering a pair) timed into its own row, out of its component's."""
+
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        wall, cpu = time.perf_counter_ns(), time.process_time_ns()
+        try:
+            return capture(*args, **kwargs)
+        finally:
+            spent_cpu = time.process_time_ns() - cpu
+            spent = time.perf_counter_ns() - wall
+            budget.wall_ns[RENDER] += spent
+            budget.cpu_ns[RENDER] += spent_cpu
+            budget.tap_ns[budget.current] += spent
+            budget.inner_cpu_ns[budget.current] += spent_cpu
 
     return timed
 
@@ -114,17 +135,25 @@ def run_once(scenario: str, duration: float | None, components: list[str] | None
         system = System(dep, seed=prepared.seed, out_dir=Path(tmp), label=prepared.name, components=components)
         budget = Budget()
         _instrument(system, budget)
-        wall, cpu = time.perf_counter_ns(), time.process_time_ns()
-        system.scheduler.run(run_for)
-        wall_total = time.perf_counter_ns() - wall
-        cpu_total = time.process_time_ns() - cpu
+        original_capture = StereoCamera.capture
+        StereoCamera.capture = _timed_capture(original_capture, budget)  # type: ignore[method-assign]
+        try:
+            wall, cpu = time.perf_counter_ns(), time.process_time_ns()
+            system.scheduler.run(run_for)
+            wall_total = time.perf_counter_ns() - wall
+            cpu_total = time.process_time_ns() - cpu
+        finally:
+            StereoCamera.capture = original_capture  # type: ignore[method-assign]
         logged = system.recorder.logged if system.recorder else 0
         system.close()
     sim_s = system.scheduler.tick / system.scheduler.base_rate_hz
     per_s = 1e-6 / sim_s
     stepped = [*budget.steps, SETUP]
     rows_wall = {n: (budget.wall_ns[n] - budget.tap_ns[n]) * per_s for n in stepped}
-    rows_cpu = {n: budget.cpu_ns[n] * per_s for n in stepped}
+    rows_cpu = {n: (budget.cpu_ns[n] - budget.inner_cpu_ns[n]) * per_s for n in stepped}
+    if budget.wall_ns[RENDER]:
+        rows_wall[RENDER] = budget.wall_ns[RENDER] * per_s
+        rows_cpu[RENDER] = budget.cpu_ns[RENDER] * per_s
     rows_wall[RECORDER] = budget.wall_ns[RECORDER] * per_s
     rows_wall[PROBE] = budget.wall_ns[PROBE] * per_s
     outside = wall_total - sum(budget.wall_ns[n] for n in stepped) - budget.tap_ns[SCHEDULER]
@@ -158,7 +187,11 @@ def print_budget(title: str, r: RunResult) -> None:
     print(f"  {'total':<20} {total_ms:13.2f} {100.0:6.1f}% {1e3 * r.cpu_s / r.sim_s:13.2f}")
     print("  component rows: its steps, telemetry frames and bus deliveries, without the bus taps (recorder, "
           "mission probe),\n  which have their own rows; a component's CPU column includes the taps it triggered; "
-          "scheduler: ticks, commands, health")
+          "scheduler: ticks, commands, health;\n  'sim: camera rendering' is the simulator's stereo rendering "
+          "(hil_sim.render), taken out of the sim row")
+    if RENDER in r.rows_wall_ms:
+        print(f"  the renderer takes {100 * r.rows_wall_ms[RENDER] / total_ms:.1f} % of a SIL step's wall time "
+              f"({r.rows_wall_ms[RENDER]:.1f} ms per simulated second)")
 
 
 def main() -> None:
