@@ -14,6 +14,7 @@ machine is shared (2 cores, other jobs): CPU time (`time.process_time`, all thre
 figure; with several repeats the medians are printed.
 
     .venv/bin/python bench/bench_stack.py [--scenario default] [--duration S] [--repeats N] [--no-baseline]
+        [--camera-latency S]
 """
 
 from __future__ import annotations
@@ -126,9 +127,12 @@ class RunResult:
     logged: int
 
 
-def run_once(scenario: str, duration: float | None, components: list[str] | None) -> RunResult:
+def run_once(scenario: str, duration: float | None, components: list[str] | None,
+             camera_latency_s: float = 0.0) -> RunResult:
     """One instrumented run, built as `fsw run --scenario` builds it."""
     prepared = scenario_mod.prepare_run(scenario, None)
+    if camera_latency_s:
+        prepared.overrides["sim"]["camera_latency_s"] = camera_latency_s
     dep = deployment_mod.load(prepared.deployment_path, overrides=prepared.overrides)
     run_for = duration if duration is not None else prepared.time_limit_s
     with tempfile.TemporaryDirectory(prefix="bench_stack_") as tmp:
@@ -200,6 +204,9 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--no-baseline", action="store_true", help="skip the bare-simulator baseline")
+    parser.add_argument("--camera-latency", type=float, default=0.0,
+                        help="also run the stack with this camera latency (s): frames rendered beside the flight "
+                             "software")
     args = parser.parse_args()
     stack = _median_result([run_once(args.scenario, args.duration, None) for _ in range(args.repeats)])
     print_budget(f"whole stack, scenario {args.scenario!r} ({args.repeats} repeat(s), medians)", stack)
@@ -208,6 +215,12 @@ def main() -> None:
         print_budget("baseline: bare simulator (sim component only, no flight software)", bare)
         print(f"\nwhole stack / bare simulator: x{stack.wall_s / bare.wall_s:.2f} wall, "
               f"x{stack.cpu_s / bare.cpu_s:.2f} CPU")
+    if args.camera_latency:
+        late = _median_result([run_once(args.scenario, args.duration, None, args.camera_latency)
+                               for _ in range(args.repeats)])
+        print_budget(f"whole stack with a {args.camera_latency} s camera latency (rendering beside the flight "
+                     "software)", late)
+        print(f"\nrendering beside the flight software / in line: x{stack.wall_s / late.wall_s:.2f} wall")
     print(f"load average at the end: {os.getloadavg()[0]:.1f} (2 cores)")
 
 

@@ -151,10 +151,16 @@ class StereoCamera:
         self.frame_index = 0
 
     def capture(self, terrain: Terrain, R_world_from_body: FloatArray, body_position: FloatArray) -> StereoFrame:
+        """Take the next frame: render it and count it (`frame_index`)."""
+        self.frame_index += 1
+        return self.render(terrain, R_world_from_body, body_position)
+
+    def render(self, terrain: Terrain, R_world_from_body: FloatArray, body_position: FloatArray) -> StereoFrame:
+        """The pair seen from a body pose, with this camera's noise stream (renders must come in capture
+        order for the noise to be reproducible); counts nothing, so it may run on another thread."""
         result = render_rig(terrain, self.rig, R_world_from_body, body_position, self.sun_direction, self.exposure,
                             rng=self.rng, noise=self.noise, lighting=self.lighting, shadows=self.shadows,
                             output_dtype=np.uint8)
-        self.frame_index += 1
         return StereoFrame(result.left.image, result.right.image, result.left.depth, result.right.depth)
 
     def frame_id(self, side: str) -> str:

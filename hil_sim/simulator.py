@@ -9,6 +9,12 @@ Seam for a CAN gateway: the vehicle outputs are ordinary output ports, so a depl
 onto `/can/rx`, and feed `cmd` from the gateway's decoded commands; with `can_faults_at = "gateway"` the
 simulator leaves CAN corruption and loss to the gateway (it still announces them on `/sim/faults`).
 Nothing here imports the gateway.
+
+Camera latency: with `camera_latency_s` > 0 a frame is rendered on a worker thread from the pose at its
+capture while the flight software runs on (the renderer releases the GIL), and published that much later,
+stamped with its capture time, as a real camera's readout and transfer delay. Runs stay reproducible:
+the step that publishes a frame waits for it, frames render in capture order, and the terrain waits for
+pending renders before it changes.
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -57,7 +65,9 @@ CAMERAS = "cameras"
 
 class SimParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Simulator parameters. `scenario` is a shipped scenario name or a TOML path; `run_seed` gives the
-    terrain seed when the scenario's world has none (the scheduler's seeded ctx.rng drives all noise)."""
+    terrain seed when the scenario's world has none (the scheduler's seeded ctx.rng drives all noise);
+    `camera_latency_s` is the delay from a frame's capture to its publication (0: the same step, rendered
+    in line; > 0: rendered on a worker thread beside the flight software, see the module docstring)."""
 
     scenario: str = "default"
     run_seed: Annotated[int, msgspec.Meta(ge=0)] = 0
@@ -82,6 +92,18 @@ class SimParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     stuck_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 10.0
     can_faults_at: Literal["sim", "gateway"] = "sim"
     scene_min_rock_height_m: Annotated[float, msgspec.Meta(ge=0.0)] = 0.1
+    camera_latency_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
+
+
+@dataclass(frozen=True)
+class _PendingFrame:
+    """A frame being rendered on the worker thread, due on the bus at `due_ns`."""
+
+    due_ns: int
+    camera: str
+    index: int
+    capture_ns: int
+    frame: Future[StereoFrame]
 
 
 class _Every:
@@ -152,6 +174,8 @@ class Simulator(Component):
         self.dropped = 0
         self.corrupted = 0
         self._started = False
+        self._pending: deque[_PendingFrame] = deque()
+        self._render_pool: ThreadPoolExecutor | None = None
 
     # -- setup -------------------------------------------------------------------------------------
 
@@ -179,6 +203,7 @@ class Simulator(Component):
                                                   rng=rng if p.image_noise else None)
                 self._camera_every[name] = _Every(rate)
         self._last_image: dict[tuple[str, str], np.ndarray] = {}
+        self._cancel_renders()
         self.injector = FaultInjector(self.scenario.faults)
         self._truth_every = _Every(p.truth_rate_hz)
         self._mission_every = _Every(p.mission_rate_hz)
@@ -279,6 +304,7 @@ class Simulator(Component):
             ctx.event(Severity.WARNING_LO, "obstacle_outside", f"fault {fault.id}: obstacle at ({x:.1f}, {y:.1f}) "
                       "would be off the terrain; not placed", fault_id=fault.id)
             return
+        self._wait_for_renders()
         rock = terrain.add_rock(x, y, p.diameter_m, p.height_m, albedo=0.2)
         rows = np.array([[rock.x, rock.y, rock.diameter, rock.height]])
         ground = np.array([terrain.height_at(x, y) - rock.height])
@@ -335,6 +361,9 @@ class Simulator(Component):
             self._send(ctx, self.motors, self.motor_model.read(rover), VEHICLE_RX)
         if self._calibration_every.due(now):
             self._publish_calibrations(ctx)
+        while self._pending and self._pending[0].due_ns <= now:
+            pending = self._pending.popleft()
+            self._publish_frame(ctx, pending.camera, pending.frame.result(), pending.index, pending.capture_ns)
         for name, camera in self.cameras.items():
             if self._camera_every[name].due(now):
                 self._capture(ctx, name, camera, rover, terrain)
@@ -356,12 +385,25 @@ class Simulator(Component):
         inj = self.injector
         if inj.camera_silent(name, "left") and inj.camera_silent(name, "right"):
             return
-        frame = camera.capture(terrain, rover.rotation(), rover.position())
+        latency_ns = round(self.p.camera_latency_s * 1e9)
+        if latency_ns == 0:
+            frame = camera.capture(terrain, rover.rotation(), rover.position())
+            self._publish_frame(ctx, name, frame, camera.frame_index, ctx.time_ns)
+            return
+        camera.frame_index += 1
+        if self._render_pool is None:
+            self._render_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{self.name}-render")
+        job = self._render_pool.submit(camera.render, terrain, rover.rotation(), rover.position())
+        self._pending.append(_PendingFrame(ctx.time_ns + latency_ns, name, camera.frame_index, ctx.time_ns, job))
+
+    def _publish_frame(self, ctx: StepContext, name: str, frame: StereoFrame, index: int, capture_ns: int) -> None:
+        """Put a taken frame on the bus (through the camera faults active now), stamped with its capture."""
+        camera = self.cameras[name]
+        inj = self.injector
         if name == "navcam":
             self.last_frame = frame
             if self.p.publish_depth:
-                ctx.emit(self.navcam_depth, camera.depth_image("left", frame.left_depth, ctx.time_ns,
-                                                                camera.frame_index))
+                ctx.emit(self.navcam_depth, camera.depth_image("left", frame.left_depth, capture_ns, index))
         ports = {"navcam": (self.navcam_left, self.navcam_right), "loccam": (self.loccam_left, self.loccam_right)}
         for side, data, port in zip(("left", "right"), (frame.left, frame.right), ports[name], strict=True):
             faults = inj.camera_faults(name, side)
@@ -370,7 +412,24 @@ class Simulator(Component):
                 continue
             if not any(f.kind == "frozen_camera" for f in faults):
                 self._last_image[(name, side)] = delivered
-            self._send(ctx, port, camera.image(side, delivered, ctx.time_ns, camera.frame_index), CAMERAS)
+            self._send(ctx, port, camera.image(side, delivered, capture_ns, index), CAMERAS)
+
+    def _wait_for_renders(self) -> None:
+        """Let pending renders finish (they stay due) before the terrain changes under them."""
+        for pending in self._pending:
+            pending.frame.result()
+
+    def _cancel_renders(self) -> None:
+        for pending in self._pending:
+            pending.frame.cancel()
+        self._pending.clear()
+
+    def close(self) -> None:
+        """Stop the render worker (frames still pending are dropped: the run is over)."""
+        self._cancel_renders()
+        if self._render_pool is not None:
+            self._render_pool.shutdown(wait=True, cancel_futures=True)
+            self._render_pool = None
 
     # -- truth and mission -------------------------------------------------------------------------
 

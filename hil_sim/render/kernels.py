@@ -262,7 +262,7 @@ def _shade_hit(
     return lit * max(1.0 + shade[SHADE_CONTRAST] * detail, 0.0)
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False, parallel=True, nogil=True)
 def lit_ground(
     heights: FloatArray, albedo: FloatArray, shadow: FloatArray, res: float, shade: FloatArray, out: FloatArray
 ) -> None:
@@ -452,7 +452,7 @@ def _render_tile(
                     depth[cam, v, u] = t
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False, parallel=True, nogil=True)
 def render_kernel(
     radiance: FloatArray, depth: FloatArray, cameras: FloatArray, intrinsics: FloatArray, tile_order: np.ndarray,
     tile: int, heights: FloatArray, geo: FloatArray, mflat: FloatArray, dilated: FloatArray, moff: np.ndarray,

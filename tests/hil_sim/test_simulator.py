@@ -278,3 +278,25 @@ def test_open_loop_driver_dead_reckons_its_own_commands_onto_the_waypoints():
     pose = h.last("pose").pose
     assert (pose.position.x, pose.position.y) == (pytest.approx(3.0, abs=1e-6), pytest.approx(2.0, abs=1e-6))
     assert h.telemetry("phase")[-1] == "done" and h.events("plan_complete")
+
+
+def navcam_frames(seen: list[tuple[str, Any]]) -> list[tuple[int, Any]]:
+    """(publication index in the stream, Image) of the left NavCam frames."""
+    return [(i, m) for i, (t, m) in enumerate(seen) if t == "/sim/navcam/left/image"]
+
+
+def test_camera_latency_publishes_the_frame_rendered_at_capture_later_and_reproducibly(tmp_path):
+    path = tmp_path / "latency.toml"
+    path.write_text(SMALL_WORLD.format(name="latency", limit=4.0))
+    cameras = {"navcam_rate_hz": 2.0, "navcam_width": 64, "navcam_height": 64}
+    _, _, inline = run_scenario(path, sim=cameras)
+    _, _, late = run_scenario(path, sim={**cameras, "camera_latency_s": 0.6})
+    _, _, again = run_scenario(path, sim={**cameras, "camera_latency_s": 0.6})
+    now = [m for _, m in navcam_frames(inline)]
+    delayed = [m for _, m in navcam_frames(late)]
+    assert len(now) == 8 and len(delayed) == 7, "the frame taken at 3.5 s is still in the camera at 4 s"
+    for a, b in zip(now, delayed, strict=False):
+        assert b.frame_index == a.frame_index and b.timestamp == a.timestamp, "stamped with its capture"
+        assert b.header.stamp_ns - b.timestamp.to_ns() == 600_000_000, "published 0.6 s after it was taken"
+        assert np.array_equal(b.data, a.data), "the same pose and noise: the same picture"
+    assert [m.data.tobytes() for m in delayed] == [m.data.tobytes() for _, m in navcam_frames(again)]
