@@ -6,16 +6,18 @@ Every rock the wheels cannot climb (> 0.28 m) and `--max-rocks` of the climbable
 `--min-height`) are viewed by the NavCam (rendered with sensor noise) from a level rover standing 2, 3
 and 4 m away on three approach headings, matched with the safeguard's SGBM settings and judged by
 `hazard_map_from_disparity` as the SIL deployment does; the largest `step_m` over the rock's footprint is
-that view's reading. Printed per per-cell height statistic (`--quantiles`: 0.5 is the median the
+that view's reading. Printed for each per-cell height statistic (`--quantiles`: 0.5 is the median the
 safeguard ships, 1 the maximum):
 
 - per view: reading / true height by height class, and views blocked (goodness under guidance's 0.3);
 - per rock (median reading over its views, about what the fused map holds): for a range of thresholds
   on the reading, the rocks over 0.28 m caught against the climbable ones (0.2-0.28 m and lower) caught
-  with them, i.e. how well any step limit can separate what must be avoided from what need not be.
+  with them, i.e. how well any step limit can separate what must be avoided from what need not be;
+- per rock, as the step, tilt and roughness limits together judge it (`--max-step`, `--max-roughness`).
 
-Baseline in the same run: `--true-depth` judges the renderer's exact depth instead of SGBM's disparity
-(what the map algorithm itself reads), run it beside the default to see what stereo matching costs.
+The baseline is the truth: every figure is against the rocks' true heights. `--true-depth` judges the
+renderer's exact depth instead of SGBM's disparity (what the map algorithm itself reads); `--size`,
+`--rig hazcam`, `--block-size`, `--p1`/`--p2` measure other cameras and matcher settings.
 """
 
 from __future__ import annotations
@@ -107,6 +109,8 @@ def main() -> None:
     parser.add_argument("--true-depth", action="store_true",
                         help="judge the renderer's exact depth instead of the SGBM disparity (isolates the map)")
     parser.add_argument("--block-size", type=int, help="SGBM block size (default: the safeguard's)")
+    parser.add_argument("--p1", type=int, default=SgbmSettings().p1_per_pixel, help="SGBM P1 per block pixel")
+    parser.add_argument("--p2", type=int, default=SgbmSettings().p2_per_pixel, help="SGBM P2 per block pixel")
     parser.add_argument("--max-step", type=float, help="step limit, m (default: the safeguard's)")
     parser.add_argument("--max-roughness", type=float, help="roughness limit, m (default: the safeguard's)")
     parser.add_argument("--rig", choices=("navcam", "hazcam"), default="navcam",
@@ -129,7 +133,8 @@ def main() -> None:
     rig = navcam_rig(args.size, args.size) if args.rig == "navcam" else hazcam_rig(args.size, args.size)
     p = msgspec.structs.replace(p, max_width=args.size, num_disparities=16 * math.ceil(p.num_disparities * args.size
                                                                                         / 256 / 16))
-    matcher = StereoMatcher(SgbmSettings(num_disparities=p.num_disparities, block_size=p.block_size, mode=p.sgbm_mode))
+    matcher = StereoMatcher(SgbmSettings(num_disparities=p.num_disparities, block_size=p.block_size, mode=p.sgbm_mode,
+                                         p1_per_pixel=args.p1, p2_per_pixel=args.p2))
     grid = HazardGrid(resolution_m=p.resolution_m, x_min_m=p.x_min_m, x_max_m=p.x_max_m, half_width_m=p.half_width_m)
     base = HazardLimits(max_step_m=p.max_step_m, max_tilt_deg=p.max_tilt_deg, max_roughness_m=p.max_roughness_m,
                         safe_fraction=p.safe_fraction, min_cell_points=p.min_cell_points, min_cells=p.min_cells)
