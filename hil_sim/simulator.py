@@ -51,7 +51,7 @@ from hil_sim.faults import (
 )
 from hil_sim.render import sun_direction
 from hil_sim.rover import SOIL_NAMES, Rover
-from hil_sim.scenario import Scenario, load
+from hil_sim.scenario import Scenario, build_terrain, load
 from hil_sim.sensors import EncoderModel, ImuModel, ImuNoise, MotorModel, StereoCamera, StereoFrame, steering_message
 from hil_sim.terrain import Terrain
 
@@ -184,7 +184,7 @@ class Simulator(Component):
         f = self.scenario.file
         streams = ctx.rng.spawn(7)
         self._rng_faults, self._rng_bus = streams[5], streams[6]
-        self.terrain = self._build_terrain()
+        self.terrain = build_terrain(self.scenario, self.p.run_seed)
         self.rover = Rover(self.terrain, x=f.start.x, y=f.start.y, yaw=math.radians(f.start.yaw_deg),
                            rng=streams[0], slip_noise=p.slip_noise)
         noise = ImuNoise() if p.imu_noise else ImuNoise(0, 0, 0, 0, 0, 0)
@@ -218,20 +218,6 @@ class Simulator(Component):
         self._commanded_cum = 0.0
         self._true_cum = 0.0
         self._last_progress_t = -math.inf
-
-    def _build_terrain(self) -> Terrain:
-        s = self.scenario
-        f = s.file
-        terrain = Terrain(s.terrain_config(self.p.run_seed))
-        clear = f.world.clear_radius_m
-        if clear > 0:
-            for x, y in [(f.start.x, f.start.y), *s.route()]:
-                terrain.clear_area(x, y, clear)
-        for rock in f.world.rocks:
-            terrain.add_rock(rock.x, rock.y, rock.diameter_m, rock.height_m, albedo=rock.albedo)
-        if f.target is not None:
-            terrain.add_rock(f.target.x, f.target.y, f.target.diameter_m, f.target.height_m, albedo=f.target.albedo)
-        return terrain
 
     # -- step --------------------------------------------------------------------------------------
 
