@@ -33,6 +33,7 @@ import numpy.typing as npt
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from components.optical_flow import dense_lk
+from components.optical_flow.synthetic import gray_photo
 
 PHOTOS = ("camera", "astronaut", "coffee", "rocket", "chelsea", "gravel")
 SEED_PAPER_SECONDS_128 = 0.1
@@ -49,20 +50,6 @@ class Pair:
     prev: npt.NDArray[np.uint8]
     curr: npt.NDArray[np.uint8]
     truth: Flow
-
-
-def gray_square(name: str, size: int) -> npt.NDArray[np.float32]:
-    """A scikit-image photograph as gray float32 in [0, 1], centre square, area-resized to ``size``."""
-    from skimage import data
-
-    image = np.asarray(getattr(data, name)())
-    if image.ndim == 3:
-        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
-    height, width = image.shape
-    side = min(height, width)
-    top, left = (height - side) // 2, (width - side) // 2
-    square = image[top:top + side, left:left + side].astype(np.float32) / 255.0
-    return np.asarray(cv2.resize(square, (size, size), interpolation=cv2.INTER_AREA), np.float32)
 
 
 def homography_flow(homography: npt.NDArray[np.float64], height: int, width: int) -> Flow:
@@ -111,7 +98,7 @@ def make_pairs(size: int, max_motion: float, per_photo: int, seed: int) -> list[
     rng = np.random.default_rng(seed)
     pairs = []
     for photo in PHOTOS:
-        image = gray_square(photo, size)
+        image = gray_photo(photo, size)
         for index in range(per_photo):
             homography = random_homography(rng, size, max_motion, pure_shift=index == 0)
             prev, curr = render_pair(image, homography)
@@ -186,7 +173,7 @@ def median_timing(run: Callable[[], object], repeats: int, warm_up: bool = True)
 
 
 def timing_pair(size: int) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
-    image = gray_square("gravel", 512)
+    image = gray_photo("gravel", 512)
     image = np.asarray(cv2.resize(image, (size, size), interpolation=cv2.INTER_CUBIC), np.float32)
     homography = random_homography(np.random.default_rng(7), size, 2.0 * size / 128.0, pure_shift=False)
     return render_pair(np.clip(image, 0.0, 1.0), homography)

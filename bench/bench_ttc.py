@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from components.optical_flow import dense_lk, divergence, estimate_ttc
+from components.optical_flow.synthetic import gray_photo
 
 Image = NDArray[np.float32]
 PHOTOS = ("gravel", "brick", "grass", "camera", "moon")
@@ -35,20 +36,6 @@ FOCI = ((127.5, 127.5), (80.0, 170.0), (200.0, 60.0))
 SIDEWAYS = ({"shift": (0.5, 0.0)}, {"shift": (2.0, -1.0)}, {"shift": (5.0, 3.0)}, {"shift": (-9.0, 0.0)},
             {"angle_deg": 1.0}, {"angle_deg": -3.0}, {"shift": (3.0, 0.0), "angle_deg": 1.5},
             {"scale": 0.98}, {"scale": 0.95, "shift": (1.0, 1.0)})
-
-
-def gray_photo(name: str, size: int) -> Image:
-    """A scikit-image photograph, gray float32 in [0, 1], centre square area-resized to ``size``."""
-    from skimage import data
-
-    image = np.asarray(getattr(data, name)())
-    if image.ndim == 3:
-        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
-    height, width = image.shape
-    side = min(height, width)
-    top, left = (height - side) // 2, (width - side) // 2
-    square = image[top:top + side, left:left + side].astype(np.float32) / 255.0
-    return np.asarray(cv2.resize(square, (size, size), interpolation=cv2.INTER_AREA), dtype=np.float32)
 
 
 def similarity(shift: tuple[float, float] = (0.0, 0.0), angle_deg: float = 0.0, scale: float = 1.0,

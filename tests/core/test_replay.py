@@ -99,15 +99,8 @@ def test_resimulation_reproduces_every_output_and_reports_divergence(toy_mcap):
     assert d is not None and d.topic == "/tlm/monitor" and '"over":true' in d.resimulated
 
 
-def test_truncated_file_is_recovered_up_to_last_chunk(tmp_path):
-    from fsw.cli import DEPLOYMENTS_DIR
-
-    small_chunks = tmp_path / "toy_small_chunks.toml"
-    small_chunks.write_text((DEPLOYMENTS_DIR / "toy.toml").read_text() + "\n[recorder]\nchunk_size = 16384\n")
-    assert main(["run", "--deployment", str(small_chunks), "--out", str(tmp_path / "run"), "--no-progress"]) == 0
-    data = (tmp_path / "run" / "telemetry.mcap").read_bytes()
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) * 2 // 3])
+def test_truncated_file_is_recovered_up_to_last_chunk(truncated_toy_mcap):
+    cut = truncated_toy_mcap
     tf = TelemetryFile(cut)
     assert not tf.seekable
     msgs = list(tf.iter_messages())

@@ -65,17 +65,11 @@ def test_page_loads_in_headless_chromium_without_console_errors(report_dir):
     assert (rep / "screenshot.png").stat().st_size > 10_000
 
 
-def test_report_on_a_truncated_file_counts_what_was_recovered(tmp_path):
-    from fsw.cli import DEPLOYMENTS_DIR
+def test_report_on_a_truncated_file_counts_what_was_recovered(tmp_path, truncated_toy_mcap):
     from fsw.report import make_report
     from fsw.telemetry_file import TelemetryFile
 
-    small_chunks = tmp_path / "toy_small_chunks.toml"
-    small_chunks.write_text((DEPLOYMENTS_DIR / "toy.toml").read_text() + "\n[recorder]\nchunk_size = 16384\n")
-    assert main(["run", "--deployment", str(small_chunks), "--out", str(tmp_path / "run"), "--no-progress"]) == 0
-    data = (tmp_path / "run" / "telemetry.mcap").read_bytes()
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) * 2 // 3])
+    cut = truncated_toy_mcap
     summary = make_report(cut, tmp_path / "report", ["/counter/count"])
     recovered = list(TelemetryFile(cut).iter_records())
     assert summary["recovered"] is True and 0 < summary["messages_in_file"] == len(recovered) < 1220

@@ -8,19 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-
-def _gray_photo(name: str, size: int) -> np.ndarray:
-    """A scikit-image photograph, gray float32 in [0, 1], centre square area-resized to ``size``."""
-    from skimage import data
-
-    image = np.asarray(getattr(data, name)())
-    if image.ndim == 3:
-        image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
-    height, width = image.shape
-    side = min(height, width)
-    top, left = (height - side) // 2, (width - side) // 2
-    square = image[top:top + side, left:left + side].astype(np.float32) / 255.0
-    return cv2.resize(square, (size, size), interpolation=cv2.INTER_AREA)
+from components.optical_flow.synthetic import gray_photo
 
 
 def _texture(seed: int, shape: tuple[int, int], blur: float = 1.5) -> np.ndarray:
@@ -66,7 +54,7 @@ def _similarity(shape: tuple[int, int], *, shift: tuple[float, float] = (0.0, 0.
 
 @pytest.fixture(scope="session")
 def photo() -> Callable[[str, int], np.ndarray]:
-    return _gray_photo
+    return gray_photo
 
 
 @pytest.fixture(scope="session")
