@@ -17,9 +17,11 @@ target through the camera mounting (params; the defaults are the simulator's Nav
 - Template refresh: a rock's look changes with the viewing angle as the rover closes in, so the template
   is re-cut on the tracked box when the target has grown `template_refresh_scale` times or is seen
   `template_refresh_deg` from another direction; the new box is sized to the target by the tracked scale.
-- Re-acquisition: when the tracker reports LOST and the target is predicted in view again, the last
-  confirmed look of the target, rescaled by the depth ratio, is searched for near the projection; the
-  tracker restarts on the match (on the projection itself before any confirmed look).
+- Re-acquisition: whenever the tracker misses the target (OCCLUDED or LOST) while it is predicted in
+  view, the last confirmed look of the target, rescaled by the depth ratio, is searched for near the
+  projection; the tracker restarts on the match (on the projection itself before any confirmed look).
+  That look is more recent than the tracker's template, so it still matches after a short occlusion on
+  the approach, when the template alone can fall below the tracker's re-detection threshold.
 
 Each frame gives a `TargetTrack` on `/tracker/target` (state TRACKING, OCCLUDED or LOST): `range_m` and
 `bearing_rad` are the horizontal distance and the azimuth (positive left of the rover's heading) of the
@@ -569,7 +571,7 @@ class TargetTracking(Component):
             ctx.event(Severity.WARNING_LO, "target_track_reset", f"tracker reset: {exc}", reason=str(exc))
             self.tracker = None
             return self._designate(ctx, frame, projection, visible)
-        if tracker.state is TrackState.LOST and visible and projection is not None:
+        if tracker.state is not TrackState.TRACKING and visible and projection is not None:
             restarted = self._reacquire(ctx, frame, projection)
             if restarted is not None:
                 return restarted

@@ -33,6 +33,12 @@ FloatArray = np.ndarray
 
 _INF = np.inf
 
+# LLVM flags for the per-frame kernels: fused multiply-add, reciprocal multiplies, no signed zeros and
+# approximate libm calls (log2, sqrt) speed them up by about 5 % and leave depth bit-identical on the
+# bench scenes (radiance moves by ~1e-8). Deliberately absent: `nnan` and `ninf` (sky rays are inf) and
+# `reassoc`, which would let depth drift by ~1e-5 m.
+FRAME_FASTMATH = {"contract", "arcp", "nsz", "afn"}
+
 # Indices into the float64 `shade` parameter vector passed to the kernels.
 SHADE_SUN_X, SHADE_SUN_Y, SHADE_SUN_Z = 0, 1, 2
 SHADE_SUN_IRRADIANCE, SHADE_AMBIENT, SHADE_CONTRAST = 3, 4, 5
@@ -51,7 +57,7 @@ _MAX_STEPS = 200000
 _SMALLEST_CONE = 4
 
 
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=FRAME_FASTMATH, inline="always")
 def _cell_hit(
     heights: FloatArray, ci: int, cj: int,
     ogx: float, ogy: float, oz: float, dgx: float, dgy: float, dz: float, t: float, t_exit: float,
@@ -94,7 +100,7 @@ def _cell_hit(
     return -1.0
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=FRAME_FASTMATH)
 def trace(
     heights: FloatArray, mflat: FloatArray, moff: np.ndarray, mw: np.ndarray, zmin: float, zmax: float,
     ogx: float, ogy: float, oz: float, dgx: float, dgy: float, dz: float, t_start: float, start_level: int,
@@ -164,7 +170,7 @@ def trace(
     return _INF
 
 
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=FRAME_FASTMATH, inline="always")
 def _bilinear(flat: FloatArray, off: int, w: int, h: int, u: float, v: float, wrap: bool) -> float:
     """Bilinear lookup in one level; texel centres at integer (u, v); clamp or wrap (w, h powers of 2)."""
     fu0 = math.floor(u)
@@ -188,7 +194,7 @@ def _bilinear(flat: FloatArray, off: int, w: int, h: int, u: float, v: float, wr
     return top * (1.0 - fv) + bottom * fv
 
 
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=FRAME_FASTMATH, inline="always")
 def _trilinear(
     flat: FloatArray, offs: np.ndarray, ws: np.ndarray, hs: np.ndarray, u0: float, v0: float, lod: float, wrap: bool
 ) -> float:
@@ -211,7 +217,7 @@ def _trilinear(
     return fine + blend * (coarse - fine)
 
 
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=FRAME_FASTMATH, inline="always")
 def _sky(dx: float, dy: float, dz: float, shade: FloatArray) -> float:
     """Sky radiance: brighter towards the horizon and around the sun (dusty Mars sky)."""
     norm = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -225,7 +231,7 @@ def _sky(dx: float, dy: float, dz: float, shade: FloatArray) -> float:
     return base + glow
 
 
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=FRAME_FASTMATH, inline="always")
 def _shade_hit(
     heights: FloatArray, rflat: FloatArray, roff: np.ndarray, rw: np.ndarray, rh: np.ndarray,
     dflat: FloatArray, doff: np.ndarray, dw: np.ndarray, dh: np.ndarray, shade: FloatArray,
@@ -293,7 +299,7 @@ def lit_ground(
             out[i, j] = albedo[i, j] * (direct + shade[SHADE_AMBIENT] * (0.5 + 0.5 * nz))
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=FRAME_FASTMATH)
 def cone_start(
     mflat: FloatArray, dilated: FloatArray, moff: np.ndarray, mw: np.ndarray, ncx: int, ncy: int, res: float,
     zmax: float, ogx: float, ogy: float, oz: float, dgx: float, dgy: float, dz: float, spread: float,
@@ -359,7 +365,7 @@ def cone_start(
     return t, level
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=FRAME_FASTMATH)
 def _tile_cone(
     r: FloatArray, fx: float, fy: float, cx: float, cy: float, u_lo: int, u_hi: int, v_lo: int, v_hi: int,
     mflat: FloatArray, dilated: FloatArray, moff: np.ndarray, mw: np.ndarray, ncx: int, ncy: int, res: float,
@@ -379,7 +385,7 @@ def _tile_cone(
     )
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=FRAME_FASTMATH)
 def _push(stack: FloatArray, k: int, u_lo: int, u_hi: int, v_lo: int, v_hi: int, t: float, level: int) -> None:
     stack[k, 0] = u_lo
     stack[k, 1] = u_hi
@@ -389,7 +395,7 @@ def _push(stack: FloatArray, k: int, u_lo: int, u_hi: int, v_lo: int, v_hi: int,
     stack[k, 5] = level
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=FRAME_FASTMATH)
 def _render_tile(
     radiance: FloatArray, depth: FloatArray, cam: int, r: FloatArray, fx: float, fy: float, cx: float, cy: float,
     u_lo: int, u_hi: int, v_lo: int, v_hi: int, heights: FloatArray, geo: FloatArray, mflat: FloatArray,
@@ -452,7 +458,7 @@ def _render_tile(
                     depth[cam, v, u] = t
 
 
-@njit(cache=True, fastmath=False, parallel=True, nogil=True)
+@njit(cache=True, fastmath=FRAME_FASTMATH, parallel=True, nogil=True)
 def render_kernel(
     radiance: FloatArray, depth: FloatArray, cameras: FloatArray, intrinsics: FloatArray, tile_order: np.ndarray,
     tile: int, heights: FloatArray, geo: FloatArray, mflat: FloatArray, dilated: FloatArray, moff: np.ndarray,

@@ -18,26 +18,10 @@ import numpy as np
 from hil_sim.camera import CameraIntrinsics, CameraPose, StereoRig
 from hil_sim.render import kernels
 from hil_sim.render.mipmap import MipChain, build_average_mip, build_max_mip
+from hil_sim.render.sensor_model import SensorNoise, expose
 from hil_sim.terrain import Terrain, TerrainConfig
 
 FloatArray = np.ndarray
-
-# Signal (fraction of full scale) per unit radiance at exposure 1 and gain 1: puts sunlit regolith at
-# mid-grey, leaving headroom for bright rocks and sky.
-_CALIBRATION = 2.0
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Additive Gaussian sensor noise in fractions of full scale: variance = read^2 + shot^2 * signal
-    (photon shot noise in the Gaussian limit). Applied before gain, so gain amplifies it too."""
-
-    read_noise: float = 0.004
-    shot_noise: float = 0.01
-
-    def __post_init__(self) -> None:
-        if self.read_noise < 0 or self.shot_noise < 0:
-            raise ValueError(f"SensorNoise: read_noise and shot_noise must be >= 0, got {self}")
 
 
 @dataclass(frozen=True)
@@ -198,32 +182,6 @@ def render_radiance(
     return radiance, depth
 
 
-def expose(
-    radiance: FloatArray,
-    exposure: float,
-    *,
-    gain: float = 1.0,
-    noise: SensorNoise | None = None,
-    rng: np.random.Generator | None = None,
-    output_dtype: type = np.float32,
-) -> FloatArray:
-    """Sensor model: signal = exposure * calibration * radiance, plus noise (only when `rng` is given),
-    times gain, clipped to full scale; float32 in [0, 1] or uint8."""
-    if not (exposure > 0 and gain > 0):
-        raise ValueError(f"expose: exposure and gain must be > 0, got {exposure}, {gain}")
-    if output_dtype not in (np.float32, np.uint8):
-        raise ValueError(f"expose: output_dtype must be numpy.float32 or numpy.uint8, got {output_dtype}")
-    signal: FloatArray = radiance * np.float32(exposure * _CALIBRATION)
-    if rng is not None:
-        model = noise or SensorNoise()
-        sigma = np.sqrt(model.read_noise**2 + model.shot_noise**2 * np.maximum(signal, 0.0))
-        signal = signal + sigma * rng.standard_normal(signal.shape, dtype=np.float32)
-    image = np.clip(signal * np.float32(gain), 0.0, 1.0, dtype=np.float32)
-    if output_dtype is np.uint8:
-        return np.rint(image * 255.0).astype(np.uint8)
-    return image
-
-
 def render_view(
     terrain: Terrain,
     intrinsics: CameraIntrinsics,
@@ -271,9 +229,7 @@ def render_stereo(
     radiance, depth = render_radiance(
         terrain, intrinsics, [left, right], sun_direction, lighting=lighting, shadows=shadows
     )
-    images = [
-        expose(radiance[i], exposure, gain=gain, noise=noise, rng=rng, output_dtype=output_dtype) for i in range(2)
-    ]
+    images = expose(radiance, exposure, gain=gain, noise=noise, rng=rng, output_dtype=output_dtype)
     return StereoRenderResult(RenderResult(images[0], depth[0]), RenderResult(images[1], depth[1]))
 
 

@@ -114,14 +114,20 @@ def world() -> World:
     return World()
 
 
-@pytest.fixture(scope="module")
-def approach(world: World) -> list[Shot]:
-    """10 m to 2 m from the target in 0.25 m steps, weaving a little and with heading jitter."""
+def approach_shots(world: World, count: int, noise_seed: int) -> list[Shot]:
+    """The first `count` frames of a drive from 10 m to 2 m from the target in 0.25 m steps, weaving a
+    little and with heading jitter, with the camera's sensor noise seeded by `noise_seed`."""
+    world.camera.rng = np.random.default_rng(noise_seed)
     shots = []
-    for k, x in enumerate(np.linspace(0.0, 8.0, 33)):
+    for k, x in enumerate(np.linspace(0.0, 8.0, 33)[:count]):
         y = 0.1 * math.sin(0.7 * k)
         shots.append(world.shoot(float(x), y, facing_target(float(x), y) + 0.08 * math.sin(1.3 * k)))
     return shots
+
+
+@pytest.fixture(scope="module")
+def approach(world: World) -> list[Shot]:
+    return approach_shots(world, 33, noise_seed=3)
 
 
 def nav_state(shot: Shot, stamp_ns: int) -> NavState:
@@ -291,16 +297,19 @@ def test_box_width_alone_ranges_the_target_roughly(world: World, approach: list[
         assert track.range_m == pytest.approx(shot.true_range, rel=0.15)
 
 
-def test_occluded_target_is_predicted_then_reacquired(world: World, approach: list[Shot]) -> None:
+@pytest.mark.parametrize("noise_seed", [3, 2, 11])
+def test_occluded_target_is_predicted_then_reacquired(world: World, noise_seed: int) -> None:
+    """Three frames hidden at 7.5-7 m; in view again, the target is found at once (under several noise
+    draws: the tracker's own re-detection against its older template alone missed in about one in five)."""
     hidden = range(10, 13)
-    shots = [hide_target(s) if k in hidden else s for k, s in enumerate(approach[:18])]
+    shots = [hide_target(s) if k in hidden else s for k, s in enumerate(approach_shots(world, 18, noise_seed))]
     harness = make_harness(world.params())
     tracks = track_each(harness, shots)
     assert [t.state for t in tracks[:10]] == ["TRACKING"] * 10
     assert {t.state for t in tracks[10:13]} <= {"OCCLUDED", "LOST"}
     assert not any(t.ok for t in tracks[10:13])
     assert tracks[10].state == "OCCLUDED"
-    assert [t.state for t in tracks[14:]] == ["TRACKING"] * 4
+    assert [t.state for t in tracks[13:]] == ["TRACKING"] * 5
     assert harness.events("target_occluded")
     assert harness.events("target_reacquired")
     last = shots[-1]
