@@ -5,7 +5,8 @@ Run: .venv/bin/python bench/bench_render.py [--repeats N] [--frames DIR]
 Times (median over repeats) a NavCam stereo pair at 256x256 and at 1024x1024 on the default 120 m
 terrain, and the same pairs with a naive Numba ray march measured in the same run (fixed fraction
 0.3 of the height above ground per step, 1 cm minimum step, linear refinement of the last step, same
-shading), then prints the ratios and how far the naive depth is from the exact one. Saves sample frames
+shading), then prints the ratios and how far the naive depth is from the exact one; the pair's time is
+split into ray casting with shading (`render_radiance`) and the sensor model (`expose`, with noise). Saves sample frames
 (Mars-tinted previews) to DIR for a look. Timings on a shared 2-core machine are noisy: the load
 average is printed with the figures, and the targets of issue #3 (256 x 256 pair <= 15 ms, 1024 x 1024
 <= 200 ms, wall time in one process) are checked against the median wall time.
@@ -29,7 +30,7 @@ from numba import njit, prange
 
 from hil_sim.camera import CameraPose, StereoRig, navcam_rig, rotation_world_from_body
 from hil_sim.render import RenderResult, kernels, preview_rgb, render_rig, sun_direction, warmup
-from hil_sim.render.renderer import Lighting, _scene_for, _shade_vector, expose
+from hil_sim.render.renderer import Lighting, _scene_for, _shade_vector, expose, render_radiance
 from hil_sim.terrain import Terrain, TerrainConfig
 
 FloatArray = np.ndarray
@@ -169,6 +170,10 @@ def main() -> None:
         setup_ms = 1e3 * (time.perf_counter() - first)
         ours = median_ms(partial(render_rig, terrain, rig, R_wb, body, sun, rng=rng), repeats)
         no_shadow = median_ms(partial(render_rig, terrain, rig, R_wb, body, sun, shadows=False), repeats)
+        poses = [rig.left_pose(R_wb, body), rig.right_pose(R_wb, body)]
+        radiance_only = median_ms(partial(render_radiance, terrain, rig.intrinsics, poses, sun), repeats)
+        radiance, _ = render_radiance(terrain, rig.intrinsics, poses, sun)
+        sensor = median_ms(partial(expose, radiance, 1.0, rng=rng, output_dtype=np.uint8), repeats)
         render_naive_pair(terrain, rig, R_wb, body, sun)
         naive = median_ms(partial(render_naive_pair, terrain, rig, R_wb, body, sun), max(3, repeats // 3))
         naive_left, _ = render_naive_pair(terrain, rig, R_wb, body, sun)
@@ -179,6 +184,8 @@ def main() -> None:
         print(f"  first frame incl. lighting cache:  {setup_ms:8.1f} ms wall")
         print(f"  max-mipmap renderer, noise:        {ours[0]:8.1f} ms wall {ours[1]:8.1f} ms CPU")
         print(f"  max-mipmap renderer, no shadows:   {no_shadow[0]:8.1f} ms wall {no_shadow[1]:8.1f} ms CPU")
+        print(f"    of which ray casting + shading:  {radiance_only[0]:8.1f} ms wall {radiance_only[1]:8.1f} ms CPU")
+        print(f"    of which sensor model (noise):   {sensor[0]:8.1f} ms wall {sensor[1]:8.1f} ms CPU")
         print(f"  naive ray march (baseline):        {naive[0]:8.1f} ms wall {naive[1]:8.1f} ms CPU")
         print(f"  speed-up vs baseline:              {naive[0] / ours[0]:8.1f} x wall {naive[1] / ours[1]:6.1f} x CPU")
         verdict = "meets" if ours[0] <= targets_ms[size] else "misses"
