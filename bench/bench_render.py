@@ -6,8 +6,8 @@ Times (median over repeats) a NavCam stereo pair at 256x256 and at 1024x1024 on 
 terrain, and the same pairs with a naive Numba ray march measured in the same run (fixed fraction
 0.3 of the height above ground per step, 1 cm minimum step, linear refinement of the last step, same
 shading), then prints the ratios and how far the naive depth is from the exact one; the pair's time is
-split into ray casting with shading (`render_radiance`) and the sensor model (`expose`, with noise). Saves sample frames
-(Mars-tinted previews) to DIR for a look. Timings on a shared 2-core machine are noisy: the load
+split into ray casting with shading (`render_radiance`) and the sensor model (`expose`, with noise).
+Saves sample frames (Mars-tinted previews) to DIR for a look. Timings on a shared 2-core machine are noisy: the load
 average is printed with the figures, and the targets of issue #3 (256 x 256 pair <= 15 ms, 1024 x 1024
 <= 200 ms, wall time in one process) are checked against the median wall time.
 """
