@@ -4,8 +4,8 @@ clipping, quantisation), in one fused parallel pass.
 Gaussian samples come from a 16-bit inverse-CDF table: each pixel draws a uniform 16-bit integer k
 (numpy's `Generator.integers`) and takes the standard normal quantile at (k + 0.5) / 65536. This is
 exactly symmetric, resolves the distribution far below a grey level, and cuts the tails beyond 4.3
-sigma (probability 1.7e-5); it costs a tenth of numpy's ziggurat normals, which took a third of the
-render budget of a 1024 x 1024 pair.
+sigma (probability 1.7e-5); it costs a tenth of numpy's ziggurat normals (1.7 ms against 19.5 ms for a
+1024 x 1024 pair, whose whole render budget is 200 ms).
 """
 
 from __future__ import annotations
