@@ -8,7 +8,8 @@ of the body's attitude (`/nav/state` or `/nav/pose`, when connected: slopes are 
 gravity, not the rover's own lean), publishing a `HazardMap` on `/stereo/hazards`. Without calibration
 messages it uses `hfov_deg` and `baseline_m`. The mount (height, tilt, position) is a parameter:
 calibrations carry no extrinsics. A pair whose right frame never comes (a dead camera) simply produces
-nothing. Rate group: ctrl (frames come at 10 Hz).
+nothing. One component per stereo pair: the SIL deployment runs one on the NavCam and one (`hazstereo`)
+on the low front HazCam, whose mount it sets in params. Rate group: ctrl (the SIL sends pairs at 1 Hz).
 """
 
 from __future__ import annotations
