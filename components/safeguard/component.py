@@ -57,8 +57,10 @@ class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     balance `balance_gain`/`balance_deadband` (ignored while turning faster than `balance_max_turn_rate`).
     Map and arcs: `map_*`, fan of `arc_count` arcs up to `max_curvature`, judged `arc_length_m` ahead of
     the front (`front_m` ahead of the centre) over a swath of `half_width_m`; cells under
-    `min_goodness` block; an arc is clear when free for `clear_distance_m`; stop when the commanded arc
-    is free for less than `stop_distance_m`; a point turn is clear when no obstacle (a step over
+    `min_goodness` block; an arc is clear when free for `clear_distance_m`; stop when the commanded arc,
+    swept by the wheels' footprint alone (`envelope_half_width_m`: the planning swath's margin keeps a
+    flickering cell at its edge from stopping an arc guidance chose), is free for less than
+    `stop_distance_m`; a point turn is clear when no obstacle (a step over
     `obstacle_step_m`: a slope does not hit the wheels) lies within `turn_radius_m` (the footprint's
     half diagonal, 1.06 m, and a margin)."""
 
@@ -83,6 +85,7 @@ class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     max_curvature: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.5
     arc_length_m: Annotated[float, msgspec.Meta(gt=0.0, le=20.0)] = 3.0
     half_width_m: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 0.8
+    envelope_half_width_m: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 0.7
     front_m: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.8
     min_goodness: Fraction = 0.3
     clear_distance_m: Annotated[float, msgspec.Meta(ge=0.0, le=20.0)] = 2.0
@@ -117,7 +120,8 @@ class Safeguard(Component):
     steer_bias = Telemetry(float, doc="-1..1, positive = steer left")
     stop = Telemetry(bool, doc="the safeguard asks for a stop")
     clear_arcs = Telemetry(int, doc="number of clear arcs in the fan")
-    commanded_free_m = Telemetry(float, units="m", doc="free length ahead on the commanded arc")
+    commanded_free_m = Telemetry(float, units="m", doc="free length ahead on the commanded arc; inf when no forward "
+                                 "drive is commanded (stop, point turn, reverse)")
     map_known_cells = Telemetry(int, doc="cells of the navigation map observed so far")
     turn_clear = Telemetry(bool, doc="no mapped hazard within the disc a point turn sweeps")
 
@@ -134,8 +138,11 @@ class Safeguard(Component):
         self.obstacles = TraversabilityGrid(resolution_m=p.map_resolution_m, size_m=p.map_size_m,
                                             recentre_margin_m=min(8.0, 0.3 * p.map_size_m), forget=p.map_forget,
                                             range_scale_m=p.map_range_scale_m)
+        sample_m = min(0.1, 0.5 * p.map_resolution_m)
         self.geometry = ArcGeometry(length_m=p.arc_length_m, half_width_m=p.half_width_m, front_m=p.front_m,
-                                    sample_m=min(0.1, 0.5 * p.map_resolution_m))
+                                    sample_m=sample_m)
+        self.envelope = ArcGeometry(length_m=p.arc_length_m, half_width_m=min(p.envelope_half_width_m, p.half_width_m),
+                                    front_m=p.front_m, sample_m=sample_m)
         self.fan = arc_fan(p.arc_count, p.max_curvature)
         self.flow_bias = 0.0
         self.last_divergence = math.nan
@@ -163,11 +170,12 @@ class Safeguard(Component):
         turn_clear = True
         if pose is not None and self.grid.observations > 0:
             turn_clear = not blocked_within(self.obstacles, pose, p.turn_radius_m, min_goodness=0.5)
-            lengths = arc_free_lengths(self.grid, pose, [*self.fan, commanded_k], geometry=self.geometry,
-                                       min_goodness=p.min_goodness)
             arcs = list(self.fan)
-            free = [float(f) for f in lengths[:-1]]
-            commanded_free = float(lengths[-1])
+            free = [float(f) for f in arc_free_lengths(self.grid, pose, arcs, geometry=self.geometry,
+                                                       min_goodness=p.min_goodness)]
+            if forward:
+                commanded_free = float(arc_free_lengths(self.grid, pose, [commanded_k], geometry=self.envelope,
+                                                        min_goodness=p.min_goodness)[0])
         clear = [k for k, f in zip(arcs, free, strict=True) if f >= p.clear_distance_m]
 
         source, reason = "", ""

@@ -27,13 +27,15 @@ def summary(ttc_s: float, *, balance: float = 0.0, valid: float = 0.8) -> FlowSu
                        ttc_frames=ttc_s * 10.0, ttc_s=ttc_s, balance=balance)
 
 
-def rock_map(distance_m: float, width_m: float = 0.6) -> HazardMap:
-    """A body-frame hazard map, clear but for a rock `distance_m` ahead (its near edge)."""
+def rock_map(distance_m: float, width_m: float = 0.6, left_m: float = 0.0) -> HazardMap:
+    """A body-frame hazard map, clear but for a rock `distance_m` ahead (its near edge), centred `left_m`
+    to the left."""
     rows, cols, res = 30, 30, 0.2
     xs = 0.8 + (np.arange(rows) + 0.5) * res
     ys = -3.0 + (np.arange(cols) + 0.5) * res
     goodness = np.ones((rows, cols), dtype=np.float32)
-    rock = (xs[:, None] >= distance_m) & (xs[:, None] <= distance_m + 0.4) & (np.abs(ys[None, :]) <= width_m / 2)
+    along = (xs[:, None] >= distance_m) & (xs[:, None] <= distance_m + 0.4)
+    rock = along & (np.abs(ys[None, :] - left_m) <= width_m / 2)
     goodness[rock] = 0.0
     step = np.where(rock, 0.4, 0.02).astype(np.float32)
     zeros = np.zeros_like(goodness)
@@ -129,6 +131,36 @@ def test_a_rock_further_ahead_leaves_the_sharp_turns_clear_and_no_stop() -> None
     assert h.telemetry("commanded_free_m")[-1] == pytest.approx(2.4 - 0.8, abs=0.11)
     assert 0.0 not in advice.clear_arcs
     assert 0.5 in advice.clear_arcs and -0.5 in advice.clear_arcs
+
+
+def test_a_rock_in_the_planning_margin_blocks_the_fan_but_does_not_stop_the_commanded_arc() -> None:
+    h = harness()
+    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, 0.05, 0.0))))
+    h.send("cmd", DRIVE)
+    h.send("hazards", rock_map(1.0, width_m=0.1, left_m=0.9))
+    h.step()
+    advice: Avoidance = h.last("avoidance")
+    straight = advice.arcs.index(0.0)
+    assert advice.arc_free_m[straight] < 1.0, "the planning swath (0.8 m) reaches the rock at 0.85 m"
+    assert h.telemetry("commanded_free_m")[-1] == pytest.approx(3.0), "the wheels (0.7 m) pass it"
+    assert not advice.stop
+
+
+NOT_FORWARD = [LocomotionCommand(mode="stop"), LocomotionCommand(mode="point_turn", turn_rate_rad_s=0.2),
+               LocomotionCommand(mode="drive", speed_m_s=-0.1)]
+
+
+@pytest.mark.parametrize("cmd", NOT_FORWARD, ids=["stop", "point_turn", "reverse"])
+def test_no_forward_drive_commanded_leaves_no_arc_to_judge(cmd: LocomotionCommand) -> None:
+    h = harness()
+    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, 0.0, 0.0))))
+    h.send("cmd", cmd)
+    h.send("hazards", rock_map(1.1))
+    h.step()
+    advice: Avoidance = h.last("avoidance")
+    assert h.telemetry("commanded_free_m")[-1] == math.inf
+    assert not advice.stop
+    assert advice.arc_free_m[advice.arcs.index(0.0)] < 0.5, "the fan is still judged for guidance"
 
 
 def test_a_steep_slope_blocks_the_arcs_but_not_a_turn_in_place() -> None:
