@@ -4,7 +4,11 @@ Each (scenario, seed) is one `fsw run` (reused when its directory already holds 
 bench_loc_scenario.py can read the same runs), on a pool of worker processes. A *false stop* is a stop
 that nothing real explains: not the goal, not an injected fault whose answer is a stop, and (for the
 safeguard's hazard stops) neither a rock of 0.2 m or more nor a 1.4 m ground patch tilted 20 deg or more
-within 3 m ahead of the true pose near the path;
+within 3 m ahead of the true pose near the path. FDIR's stops are false but for its obstacle holds
+(`obstacle_in_path`: a mapped hazard on the commanded arc within 0.4 m of the front) with such a rock
+or patch within 2 m ahead of the rover's centre (1.2 m beyond its front wheels), near the path: those
+stop for a real hazard, only later than guidance would have. The `fdir holds` column counts every obstacle hold,
+justified or not, so the layer that stopped stays visible;
 collisions are the simulator's (rocks taller than the wheels can climb, 0.28 m).
 
 Targets (issue #6): on rockfield, default and long over at least 10 seeds, no collision, at most one
@@ -20,6 +24,7 @@ import argparse
 import functools
 import json
 import math
+import re
 import statistics
 import subprocess
 import sys
@@ -36,6 +41,9 @@ HAZARD_HEIGHT_M = 0.2
 STEEP_TILT_DEG = 20.0
 """A rover-sized (1.4 m) ground patch this steep (the safeguard's limit is 25 deg) justifies one too."""
 AHEAD_M = 3.0
+HOLD_AHEAD_M = 2.0
+"""An FDIR obstacle hold is for a real hazard when a rock or patch as above lies this close ahead."""
+FDIR_HAZARD_KIND = "obstacle_in_path"
 CORRIDOR_HALF_WIDTH_M = 1.0
 PATCH_HALF_M = 0.7
 
@@ -45,12 +53,12 @@ class RunResult:
     scenario: str
     seed: int
     summary: dict[str, Any]
-    justified: tuple[bool, ...]
-    """Per stop in summary["stops"]: whether something real explains it."""
+    explained: tuple[str, ...]
+    """Per stop in summary["stops"]: what real explains it, "" when nothing does (a false stop)."""
 
     @property
     def false_stops(self) -> list[dict[str, Any]]:
-        return [stop for stop, ok in zip(self.summary["stops"], self.justified, strict=True) if not ok]
+        return [stop for stop, why in zip(self.summary["stops"], self.explained, strict=True) if not why]
 
 
 def _fault_may_stop(kind: str) -> bool:
@@ -58,20 +66,27 @@ def _fault_may_stop(kind: str) -> bool:
     return kind not in {"stereo_camera_failure"}
 
 
-def justified_stops(summary: dict[str, Any], mcap: Path) -> tuple[bool, ...]:
-    """Which stops something real explains: the goal, an injected fault that calls for a stop, or (for a
-    hazard stop) a rock of at least HAZARD_HEIGHT_M within AHEAD_M ahead of the true pose, near the path."""
+def fdir_fault_kind(stop: dict[str, Any]) -> str:
+    """The fault kind of an FDIR stop ("hold by obstacle_stop (obstacle_in_path): ..."), "" for others."""
+    match = re.match(r"\w+ by \w+ \((\w+)\)", stop["reason"]) if stop["source"] == "fdir" else None
+    return match.group(1) if match else ""
+
+
+def explain_stops(summary: dict[str, Any], mcap: Path) -> tuple[str, ...]:
+    """What real explains each stop ("" for nothing): the goal, an injected fault that calls for a stop,
+    or (for a hazard stop) a rock of at least HAZARD_HEIGHT_M within AHEAD_M ahead of the true pose, near
+    the path (HOLD_AHEAD_M for FDIR's obstacle holds), or a steep patch there."""
     stops = summary["stops"]
     if not stops:
         return ()
     from fsw.msgs.foxglove import PoseInFrame, SceneUpdate
     from fsw.telemetry_file import TelemetryFile
 
-    rocks: list[tuple[float, float, float]] = []
+    rocks: list[tuple[float, float, float, float]] = []
     poses: list[tuple[int, float, float, float]] = []
     for _topic, _t, msg in TelemetryFile(mcap).iter_messages(["/truth/rocks", "/truth/pose"]):
         if isinstance(msg, SceneUpdate):
-            rocks += [(e.pose.position.x, e.pose.position.y, 0.5 * e.size.x) for entity in msg.entities
+            rocks += [(e.pose.position.x, e.pose.position.y, 0.5 * e.size.x, e.size.z) for entity in msg.entities
                       for e in entity.spheres if e.size.z >= HAZARD_HEIGHT_M]
         elif isinstance(msg, PoseInFrame):
             q = msg.pose.orientation
@@ -80,16 +95,34 @@ def justified_stops(summary: dict[str, Any], mcap: Path) -> tuple[bool, ...]:
     stamps = [p[0] for p in poses]
     out = []
     for stop in stops:
-        if stop["reason"].startswith(("goal_reached", "target_reached")) or any(
-                f["start_s"] <= stop["t"] and _fault_may_stop(f["kind"]) for f in summary["faults_injected"]):
-            out.append(True)
+        if stop["reason"].startswith(("goal_reached", "target_reached")):
+            out.append("goal")
+            continue
+        fault = next((f["kind"] for f in summary["faults_injected"]
+                      if f["start_s"] <= stop["t"] and _fault_may_stop(f["kind"])), "")
+        if fault:
+            out.append(f"injected {fault}")
             continue
         _, x, y, yaw = poses[max(bisect_right(stamps, round(stop["t"] * 1e9)) - 1, 0)]
         ahead = [(math.cos(yaw) * (rx - x) + math.sin(yaw) * (ry - y),
-                  -math.sin(yaw) * (rx - x) + math.cos(yaw) * (ry - y), r) for rx, ry, r in rocks]
-        rock = any(0.0 < a < AHEAD_M + r and abs(b) < CORRIDOR_HALF_WIDTH_M + r for a, b, r in ahead)
-        out.append(stop["source"] != "fdir" and (rock or steepest_ahead(terrain(summary), x, y, yaw) >= STEEP_TILT_DEG))
+                  -math.sin(yaw) * (rx - x) + math.cos(yaw) * (ry - y), r, h) for rx, ry, r, h in rocks]
+        if stop["source"] == "fdir" and fdir_fault_kind(stop) != FDIR_HAZARD_KIND:
+            out.append("")
+            continue
+        reach = HOLD_AHEAD_M if stop["source"] == "fdir" else AHEAD_M
+        tilt = steepest_ahead(terrain(summary), x, y, yaw, ahead_m=reach)
+        out.append(rock_within(ahead, reach) or (f"{tilt:.0f} deg patch ahead" if tilt >= STEEP_TILT_DEG else ""))
     return tuple(out)
+
+
+def rock_within(ahead: list[tuple[float, float, float, float]], distance_m: float) -> str:
+    """The nearest rock (along, across, radius, height in the rover's frame) within `distance_m` ahead,
+    near the path, in words; "" when there is none."""
+    near = [(a, b, h) for a, b, r, h in ahead if 0.0 < a < distance_m + r and abs(b) < CORRIDOR_HALF_WIDTH_M + r]
+    if not near:
+        return ""
+    a, b, h = min(near)
+    return f"{h:.2f} m rock {a:.2f} m ahead, {b:+.2f} m left"
 
 
 @functools.cache
@@ -103,15 +136,15 @@ def terrain(summary: dict[str, Any]) -> Any:
     return _terrain(summary["scenario"], int(summary["seed"]))
 
 
-def steepest_ahead(ground: Any, x: float, y: float, yaw: float) -> float:
-    """Largest tilt (deg) of a least-squares plane over 1.4 m ground patches centred up to AHEAD_M ahead
+def steepest_ahead(ground: Any, x: float, y: float, yaw: float, *, ahead_m: float = AHEAD_M) -> float:
+    """Largest tilt (deg) of a least-squares plane over 1.4 m ground patches centred up to `ahead_m` ahead
     of (x, y) along `yaw`, across the corridor (the true terrain, rocks included)."""
     offsets = np.arange(-PATCH_HALF_M, PATCH_HALF_M + 1e-9, 0.2)
     du, dv = np.meshgrid(offsets, offsets)
     design = np.column_stack([np.ones(du.size), du.ravel(), dv.ravel()])
     worst = 0.0
     c, s = math.cos(yaw), math.sin(yaw)
-    for along in np.arange(0.5, AHEAD_M + 1e-9, 0.5):
+    for along in np.arange(0.5, ahead_m + 1e-9, 0.5):
         for across in np.arange(-CORRIDOR_HALF_WIDTH_M, CORRIDOR_HALF_WIDTH_M + 1e-9, 0.5):
             cx, cy = x + c * along - s * across, y + s * along + c * across
             if not (ground.contains(cx - PATCH_HALF_M, cy - PATCH_HALF_M)
@@ -138,7 +171,7 @@ def run_one(out: Path, scenario: str, seed: int) -> RunResult:
             raise RuntimeError(f"fsw run --scenario {scenario} --seed {seed} failed "
                                f"(exit {completed.returncode}): {completed.stderr.strip()[-400:]}")
     summary = json.loads(summary_path.read_text())
-    return RunResult(scenario, seed, summary, justified_stops(summary, directory / "telemetry.mcap"))
+    return RunResult(scenario, seed, summary, explain_stops(summary, directory / "telemetry.mcap"))
 
 
 def scenario_seed(scenario: str) -> int:
@@ -149,20 +182,24 @@ def scenario_seed(scenario: str) -> int:
 
 def print_table(results: list[RunResult]) -> None:
     print(f"{'scenario':<10} {'runs':>4} {'goal':>5} {'collisions':>10} {'false stops':>11} {'per 100 m':>9} "
-          f"{'error % median':>14} {'worst':>6} {'distance m':>10} {'x realtime':>10}")
+          f"{'fdir holds':>10} {'error % median':>14} {'worst':>6} {'distance m':>10} {'x realtime':>10}")
     for scenario in dict.fromkeys(r.scenario for r in results):
         rows = [r for r in results if r.scenario == scenario]
         distance = sum(r.summary["distance_m"] for r in rows)
         false_stops = sum(len(r.false_stops) for r in rows)
+        holds = sum(fdir_fault_kind(stop) == FDIR_HAZARD_KIND for r in rows for stop in r.summary["stops"])
         errors = [r.summary["position_error_pct"] for r in rows if r.summary["position_error_pct"] is not None]
         print(f"{scenario:<10} {len(rows):>4} {sum(r.summary['goal_reached'] for r in rows):>5} "
               f"{sum(r.summary['collisions'] for r in rows):>10} {false_stops:>11} "
-              f"{100.0 * false_stops / max(distance, 1e-9):>9.2f} {statistics.median(errors):>14.2f} "
+              f"{100.0 * false_stops / max(distance, 1e-9):>9.2f} {holds:>10} {statistics.median(errors):>14.2f} "
               f"{max(errors):>6.2f} {distance / len(rows):>10.1f} "
               f"{statistics.median(r.summary['realtime_factor'] for r in rows):>10.2f}")
     for r in results:
-        for stop in r.false_stops:
-            print(f"  false stop: {r.scenario} seed {r.seed} at {stop['t']:.1f} s: {stop['reason'][:160]}")
+        for stop, why in zip(r.summary["stops"], r.explained, strict=True):
+            if not why:
+                print(f"  false stop: {r.scenario} seed {r.seed} at {stop['t']:.1f} s: {stop['reason'][:160]}")
+            elif fdir_fault_kind(stop) == FDIR_HAZARD_KIND:
+                print(f"  obstacle hold: {r.scenario} seed {r.seed} at {stop['t']:.1f} s for a {why}")
         if not r.summary["goal_reached"]:
             print(f"  goal not reached: {r.scenario} seed {r.seed}: {r.summary['outcome']}, "
                   f"{r.summary['goal_distance_m']} m from the goal")
