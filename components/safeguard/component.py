@@ -53,7 +53,8 @@ Fraction = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
 
 class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Flow: `ttc_stop_s` (stop under it), `ttc_window_s`, `ttc_confirm_frames`, `min_valid_fraction`,
+    """Flow: `ttc_stop_s` (stop under it), `ttc_window_s`, `ttc_confirm_frames`, `ttc_min_closing` (see
+    flow_monitor.TtcMonitor), `min_valid_fraction`,
     balance `balance_gain`/`balance_deadband` (ignored while turning faster than `balance_max_turn_rate`).
     Map and arcs: `map_*`, fan of `arc_count` arcs up to `max_curvature`, judged `arc_length_m` ahead of
     the front (`front_m` ahead of the centre) over a swath of `half_width_m`; cells under
@@ -67,6 +68,7 @@ class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     ttc_stop_s: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 5.0
     ttc_window_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.5
     ttc_confirm_frames: Annotated[int, msgspec.Meta(ge=1, le=10)] = 2
+    ttc_min_closing: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.5
     min_valid_fraction: Fraction = 0.2
     min_forward_speed_m_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.02
     balance_gain: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 1.0
@@ -131,7 +133,7 @@ class Safeguard(Component):
         p = params
         self.p = p
         self.ttc = TtcMonitor(window_s=p.ttc_window_s, confirm_frames=p.ttc_confirm_frames,
-                              min_valid_fraction=p.min_valid_fraction)
+                              min_valid_fraction=p.min_valid_fraction, min_closing=p.ttc_min_closing)
         self.grid = TraversabilityGrid(resolution_m=p.map_resolution_m, size_m=p.map_size_m,
                                        recentre_margin_m=min(8.0, 0.3 * p.map_size_m), forget=p.map_forget,
                                        range_scale_m=p.map_range_scale_m)

@@ -2,8 +2,12 @@
 
 - Time to contact: a frame's estimate counts only while the rover is driving forward (a turning or
   stopped rover approaches nothing); a short value must be seen in `confirm_frames` consecutive frames
-  (the largest of them is taken), so one bad flow field does not stop the rover; the monitor reports
-  the smallest confirmed value of the last `window_s` seconds (inf when not approaching).
+  (the largest of them is taken), so one bad flow field does not stop the rover, and it must fall from
+  frame to frame by at least `min_closing` times the time between them: closing on a fixed obstacle
+  at a steady speed, tau falls exactly as fast as time passes (Lee's tau-dot = -1), where the
+  expansion a misfit of the ground's flow shows (turning, undulating ground) wanders instead; the
+  monitor reports the smallest confirmed value of the last `window_s` seconds (inf when not
+  approaching). `min_closing` 0 leaves the second test out.
 - Balance: insects centre themselves between obstacles by equalising the flow on both sides. With
   balance = (right - left) / (right + left), more flow on the right means something near on the right:
   steer left (positive).
@@ -11,6 +15,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -28,7 +33,8 @@ class FlowFrame:
 class TtcMonitor:
     """The confirmed minimum time to contact over a sliding window of flow frames."""
 
-    def __init__(self, *, window_s: float = 0.5, confirm_frames: int = 2, min_valid_fraction: float = 0.2) -> None:
+    def __init__(self, *, window_s: float = 0.5, confirm_frames: int = 2, min_valid_fraction: float = 0.2,
+                 min_closing: float = 0.0) -> None:
         if not (window_s >= 0 and math.isfinite(window_s)):
             raise ValueError(f"TtcMonitor: window_s must be a finite number >= 0, got {window_s}")
         if confirm_frames < 1:
@@ -37,19 +43,32 @@ class TtcMonitor:
             raise ValueError(f"TtcMonitor: min_valid_fraction must be in [0, 1], got {min_valid_fraction}")
         self.window_s = window_s
         self.confirm_frames = confirm_frames
+        if not (0 <= min_closing <= 1):
+            raise ValueError(f"TtcMonitor: min_closing must be in [0, 1], got {min_closing}")
         self.min_valid_fraction = min_valid_fraction
-        self._recent: deque[float] = deque(maxlen=confirm_frames)
+        self.min_closing = min_closing
+        self._recent: deque[tuple[float, float]] = deque(maxlen=confirm_frames)
         self._confirmed: deque[tuple[float, float]] = deque()
 
     def add(self, t_s: float, ttc_s: float, *, valid_fraction: float, approaching_possible: bool) -> float:
         """Take one frame's estimate (NaN = no estimate) and return its confirmed time to contact."""
         usable = (approaching_possible and valid_fraction >= self.min_valid_fraction
                   and math.isfinite(ttc_s) and ttc_s > 0)
-        self._recent.append(ttc_s if usable else math.inf)
-        confirmed = max(self._recent) if len(self._recent) == self.confirm_frames else math.inf
+        self._recent.append((t_s, ttc_s if usable else math.inf))
+        confirmed = self._confirm()
         self._confirmed.append((t_s, confirmed))
         self._expire(t_s)
         return confirmed
+
+    def _confirm(self) -> float:
+        """The largest of the last `confirm_frames` estimates if each closes on the one before (no such
+        check with `min_closing` 0); else inf."""
+        if len(self._recent) < self.confirm_frames:
+            return math.inf
+        for (t0, tau0), (t1, tau1) in itertools.pairwise(self._recent):
+            if self.min_closing > 0 and tau1 > tau0 - self.min_closing * (t1 - t0):
+                return math.inf
+        return max(tau for _, tau in self._recent)
 
     def _expire(self, now_s: float) -> None:
         while self._confirmed and self._confirmed[0][0] < now_s - self.window_s:

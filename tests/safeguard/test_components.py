@@ -63,14 +63,14 @@ def test_short_time_to_contact_stops_the_rover() -> None:
     h.step()
     assert not h.last("avoidance").stop
     assert h.telemetry("ttc_s")[-1] == math.inf, "one frame is not confirmed yet"
-    for _ in range(2):
+    for ttc in (1.6, 1.5):
         h.send("cmd", DRIVE)
-        h.send("flow", summary(1.5))
+        h.send("flow", summary(ttc))
         h.step()
     advice: Avoidance = h.last("avoidance")
     assert advice.stop and advice.stop_source == "flow" and "time to contact" in advice.reason
-    assert advice.min_ttc_s == pytest.approx(1.5)
-    assert h.telemetry("ttc_s")[-1] == pytest.approx(1.5)
+    assert advice.min_ttc_s == pytest.approx(1.6)
+    assert h.telemetry("ttc_s")[-1] == pytest.approx(1.6)
     assert h.telemetry("hazard_ahead")[-1] is True
     assert h.events("safeguard_stop")
 
@@ -93,6 +93,15 @@ def test_time_to_contact_is_ignored_while_turning_in_place() -> None:
         h.step()
     assert not h.last("avoidance").stop
     assert h.telemetry("ttc_s")[-1] == math.inf
+
+
+def test_a_short_time_to_contact_that_does_not_close_does_not_stop() -> None:
+    h = harness()
+    for ttc in (30.0, 1.5, 1.5, 1.55):
+        h.send("cmd", DRIVE)
+        h.send("flow", summary(ttc))
+        h.step()
+        assert not h.last("avoidance").stop, "tau stays put: expansion from a misfit, not an obstacle closing"
 
 
 def test_balance_steers_away_from_the_side_with_more_flow() -> None:

@@ -37,6 +37,29 @@ def test_no_approach_when_not_driving_forward_or_flow_is_poor() -> None:
     assert feed(TtcMonitor(confirm_frames=1), [math.nan, -3.0]) == [math.inf, math.inf]
 
 
+def test_a_confirmed_time_to_contact_must_close_as_time_passes() -> None:
+    closing = TtcMonitor(confirm_frames=2, min_closing=0.5)
+    assert feed(closing, [3.0, 2.9]) == [math.inf, 3.0], "fell by 0.1 s in 0.1 s: tau-dot = -1"
+    assert feed(TtcMonitor(confirm_frames=2, min_closing=0.5), [3.0, 2.96]) == [math.inf, math.inf], "too slow"
+    assert feed(TtcMonitor(confirm_frames=2, min_closing=0.5), [3.0, 3.2]) == [math.inf, math.inf], "receding"
+    assert feed(TtcMonitor(confirm_frames=2), [3.0, 3.0]) == [math.inf, 3.0], "min_closing 0: no such test"
+    with pytest.raises(ValueError, match="min_closing"):
+        TtcMonitor(min_closing=1.5)
+
+
+@given(st.lists(st.floats(0.0, 2.0), min_size=3, max_size=3), st.floats(0.5, 20.0), st.floats(0.1, 1.0))
+def test_steady_closing_is_confirmed_at_its_largest_value(drops: list[float], start: float, rate: float) -> None:
+    """Taus falling by at least `rate` x dt are confirmed as the oldest of the run; one that rises is not."""
+    monitor = TtcMonitor(confirm_frames=3, window_s=0.0, min_closing=rate)
+    taus = [start + 10.0]
+    for drop in drops:
+        taus.append(taus[-1] - rate * 0.1 - drop)
+    confirmed = feed(monitor, taus)
+    assert confirmed[3] == taus[1]
+    rising = TtcMonitor(confirm_frames=3, window_s=0.0, min_closing=rate)
+    assert feed(rising, [taus[0], taus[2], taus[1], taus[3]])[2] == math.inf
+
+
 def test_empty_monitor_reports_inf() -> None:
     assert TtcMonitor().min_ttc(5.0) == math.inf
 
