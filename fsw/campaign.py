@@ -170,7 +170,7 @@ def deployment_variant(deployment: Path, matrix: Matrix, out: Path) -> Path:
     has are left out), written to `out`; the deployment itself when the matrix adds nothing."""
     if not matrix.components and not matrix.connections:
         return deployment
-    data = tomllib.loads(deployment.read_text())
+    data = deployment_mod.read_table(deployment)
     have = {c.get("name") for c in data.get("components", [])}
     data["components"] = [*data.get("components", []), *(c for c in matrix.components if c["name"] not in have)]
     wired = {(c.get("from"), c.get("to")) for c in data.get("connections", [])}

@@ -3,16 +3,23 @@
 A TOML file is decoded into typed specs and checked completely before anything starts: an unknown
 component, a type mismatch on a connection, an unconnected required input or a bad parameter is an
 error naming the file and the entry (`fsw check FILE`).
+
+A file may `extends = "other.toml"` (a path relative to it): it is that file with its own top-level
+keys in place of the other's, and its `[params.<component>]` tables merged over the parameters of the
+components it inherits, so a variant (a split over processes, another CAN interface) states only
+what differs. What runs, and what a run records, is the merged deployment.
 """
 
 from __future__ import annotations
 
 import re
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import msgspec
+import tomli_w
 
 from fsw import registry
 from fsw.component import Component
@@ -147,25 +154,78 @@ _TOPIC = re.compile(r"^/[A-Za-z0-9_/.\-]+$")
 def load(path: str | Path, *, overrides: dict[str, dict[str, Any]] | None = None) -> Deployment:
     """Read, decode and validate a deployment file. `overrides` maps component -> parameter values."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise DeploymentError(f"{p}: cannot read deployment file: {exc.strerror}") from exc
-    return loads(raw, source=str(p), overrides=overrides)
+    return loads(_read(p, source=str(p)), source=str(p), overrides=overrides, path=p)
 
 
-def loads(text: bytes | str, *, source: str = "<deployment>",
-          overrides: dict[str, dict[str, Any]] | None = None) -> Deployment:
-    """Decode and validate deployment TOML text."""
+def read_table(path: str | Path) -> dict[str, Any]:
+    """A deployment file as a TOML table, with the file it extends merged in (not validated)."""
+    p = Path(path)
+    return _table(_read(p, source=str(p)), source=str(p), base_dir=p.parent, chain=(p.resolve(),))
+
+
+def loads(text: bytes | str, *, source: str = "<deployment>", overrides: dict[str, dict[str, Any]] | None = None,
+          path: Path | None = None) -> Deployment:
+    """Decode and validate deployment TOML text (`path`: the file it came from, which a file it extends
+    is relative to)."""
+    raw = text.decode() if isinstance(text, bytes) else text
+    if re.search(r"^\s*extends\s*=", raw, re.MULTILINE):
+        chain = (path.resolve(),) if path is not None else ()
+        raw = tomli_w.dumps(_table(raw, source=source, base_dir=path.parent if path is not None else None,
+                                   chain=chain))
     try:
-        spec = msgspec.toml.decode(text, type=DeploymentFile)
+        spec = msgspec.toml.decode(raw, type=DeploymentFile)
     except msgspec.ValidationError as exc:
         raise DeploymentError(f"{source}: {exc}") from exc
     except msgspec.DecodeError as exc:
         raise DeploymentError(f"{source}: not valid TOML: {exc}") from exc
     dep = validate(spec, source=source, overrides=overrides)
-    dep.text = text.decode() if isinstance(text, bytes) else text
+    dep.text = raw
     return dep
+
+
+def _read(path: Path, *, source: str) -> str:
+    try:
+        return path.read_text()
+    except OSError as exc:
+        raise DeploymentError(f"{source}: cannot read deployment file: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise DeploymentError(f"{source}: not UTF-8 text: {exc}") from exc
+
+
+def _table(text: str, *, source: str, base_dir: Path | None, chain: tuple[Path, ...]) -> dict[str, Any]:
+    """The TOML table of `text` with what it `extends` merged in (recursively, refusing cycles)."""
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise DeploymentError(f"{source}: not valid TOML: {exc}") from exc
+    if "extends" not in table:
+        return table
+    name = table.pop("extends")
+    if not isinstance(name, str) or not name:
+        raise DeploymentError(f"{source}: extends: expected a deployment file name, got {name!r}")
+    if base_dir is None:
+        raise DeploymentError(f"{source}: extends {name!r}: only a deployment read from a file can extend another")
+    base_path = (base_dir / name).resolve()
+    if base_path in chain:
+        cycle = " -> ".join(p.name for p in (*chain, base_path))
+        raise DeploymentError(f"{source}: extends {name!r}: a cycle ({cycle})")
+    base = _table(_read(base_path, source=f"{source}: extends {name!r}"), source=str(base_path),
+                  base_dir=base_path.parent, chain=(*chain, base_path))
+    params = table.pop("params", {})
+    if not isinstance(params, dict):
+        raise DeploymentError(f"{source}: params: expected tables of parameters per component, got {params!r}")
+    merged = {**base, **table}
+    components = [dict(c) if isinstance(c, dict) else c for c in merged.get("components", [])]
+    by_name = {c.get("name"): c for c in components if isinstance(c, dict)}
+    for component, values in params.items():
+        if component not in by_name:
+            known = ", ".join(str(n) for n in by_name) or "none"
+            raise DeploymentError(f"{source}: params.{component}: no such component in {name} (components: {known})")
+        if not isinstance(values, dict):
+            raise DeploymentError(f"{source}: params.{component}: expected a table of parameters, got {values!r}")
+        by_name[component]["params"] = {**by_name[component].get("params", {}), **values}
+    merged["components"] = components
+    return merged
 
 
 def validate(spec: DeploymentFile, *, source: str,

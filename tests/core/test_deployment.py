@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
-from fsw.deployment import DeploymentError, loads
+from fsw.deployment import DeploymentError, load, loads, read_table
 
 HEAD = """
 name = "t"
@@ -58,3 +60,61 @@ def test_bad_deployments_are_refused_with_file_and_entry(text, expected):
         loads(text, source="bad.toml")
     assert str(err.value).startswith("bad.toml:")
     assert expected in str(err.value)
+
+
+# -- extends -------------------------------------------------------------------------------------------
+
+
+def write(tmp_path, name: str, text: str):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_a_file_extends_another_with_its_own_keys_and_parameters(tmp_path):
+    write(tmp_path, "base.toml", GOOD.replace('type = "example.counter"',
+                                              'type = "example.counter"\nparams = { increment = 0.5, noise = 0.1 }'))
+    child = write(tmp_path, "child.toml", 'extends = "base.toml"\nname = "child"\nduration_s = 2.0\n'
+                                          '[params.counter]\nincrement = 2.0\n')
+    dep = load(child)
+    assert dep.spec.name == "child" and dep.spec.duration_s == 2.0
+    assert [c.name for c in dep.spec.components] == ["counter", "monitor"]
+    assert dep.spec.components[0].params == {"increment": 2.0, "noise": 0.1}, "merged over the base's"
+    assert dep.plan("monitor").inputs == {"sample": ["/counter/count"]}
+    assert "extends" not in dep.text and loads(dep.text).spec == dep.spec, "what is recorded stands alone"
+    assert read_table(child)["components"][0]["params"]["increment"] == 2.0
+
+
+def test_extends_chains_and_resolves_relative_to_each_file(tmp_path):
+    (tmp_path / "sub").mkdir()
+    write(tmp_path, "base.toml", GOOD)
+    write(tmp_path, "sub/middle.toml", 'extends = "../base.toml"\nname = "middle"\n[params.monitor]\nlimit = 3.0\n')
+    leaf = write(tmp_path, "leaf.toml", 'extends = "sub/middle.toml"\nname = "leaf"\n')
+    dep = load(leaf)
+    assert dep.spec.name == "leaf" and dep.spec.components[1].params == {"limit": 3.0}
+
+
+@pytest.mark.parametrize(("files", "expected"), [
+    ({"c.toml": 'extends = "missing.toml"\nname = "c"\n'}, "c.toml: extends 'missing.toml': cannot read"),
+    ({"c.toml": 'extends = "b.toml"\nname = "c"\n[params.nosuch]\nx = 1\n', "b.toml": GOOD},
+     "c.toml: params.nosuch: no such component in b.toml (components: counter, monitor)"),
+    ({"c.toml": 'extends = "b.toml"\nname = "c"\n', "b.toml": 'extends = "c.toml"\nname = "b"\n'},
+     "a cycle (c.toml -> b.toml -> c.toml)"),
+    ({"c.toml": 'extends = "c.toml"\nname = "c"\n'}, "a cycle (c.toml -> c.toml)"),
+    ({"c.toml": 'extends = 3\nname = "c"\n'}, "extends: expected a deployment file name, got 3"),
+    ({"c.toml": 'extends = "b.toml"\nname = "c"\n[params]\ncounter = 1\n', "b.toml": GOOD},
+     "params.counter: expected a table of parameters, got 1"),
+    ({"c.toml": 'extends = "b.toml"\nname = "c"\n', "b.toml": "name = ["}, "b.toml: not valid TOML"),
+    ({"c.toml": 'extends = "b.toml"\nname = "c"\n[params.counter]\ngain = 2\n', "b.toml": GOOD},
+     "parameter 'gain': unknown parameter"),
+])
+def test_a_bad_extends_is_refused_naming_the_file_and_entry(tmp_path, files, expected):
+    for name, text in files.items():
+        write(tmp_path, name, text)
+    with pytest.raises(DeploymentError, match=re.escape(expected)):
+        load(tmp_path / "c.toml")
+
+
+def test_text_without_a_file_cannot_extend():
+    with pytest.raises(DeploymentError, match="only a deployment read from a file can extend another"):
+        loads('extends = "sil.toml"\nname = "x"\n', source="<text>")

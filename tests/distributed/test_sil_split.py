@@ -49,6 +49,7 @@ def split_file(tmp_path: Path, name: str) -> Path:
     text = (DEPLOYMENTS_DIR / f"{name}.toml").read_text()
     text = re.sub(r"tcp/127\.0\.0\.1:\d+", f"tcp/127.0.0.1:{free_port()}", text)
     text = re.sub(r'rover_id = "\w+"', f'rover_id = "t{os.getpid()}{name}"', text)
+    text = text.replace('extends = "sil.toml"', f'extends = "{DEPLOYMENTS_DIR / "sil.toml"}"')
     path = tmp_path / f"{name}.toml"
     path.write_text(text)
     return path
