@@ -56,17 +56,22 @@ def harness(**params: object) -> ComponentHarness:
     return ComponentHarness(Safeguard, params=dict(params), rate_hz=10, name="safeguard")
 
 
-def test_short_time_to_contact_stops_the_rover() -> None:
-    h = harness()
-    h.send("cmd", DRIVE)
-    h.send("flow", summary(30.0))
-    h.step()
-    assert not h.last("avoidance").stop
-    assert h.telemetry("ttc_s")[-1] == math.inf, "one frame is not confirmed yet"
-    for ttc in (1.6, 1.5):
-        h.send("cmd", DRIVE)
+def feed_flow(h: ComponentHarness, ttcs: tuple[float, ...], cmd: LocomotionCommand = DRIVE) -> list[bool]:
+    """One step per flow summary, driving `cmd`; whether each step's advice was a stop."""
+    stops = []
+    for ttc in ttcs:
+        h.send("cmd", cmd)
         h.send("flow", summary(ttc))
         h.step()
+        stops.append(h.last("avoidance").stop)
+    return stops
+
+
+def test_short_time_to_contact_stops_the_rover() -> None:
+    h = harness()
+    assert feed_flow(h, (30.0,)) == [False]
+    assert h.telemetry("ttc_s")[-1] == math.inf, "one frame is not confirmed yet"
+    feed_flow(h, (1.6, 1.5))
     advice: Avoidance = h.last("avoidance")
     assert advice.stop and advice.stop_source == "flow" and "time to contact" in advice.reason
     assert advice.min_ttc_s == pytest.approx(1.6)
@@ -75,33 +80,19 @@ def test_short_time_to_contact_stops_the_rover() -> None:
     assert h.events("safeguard_stop")
 
 
-def test_one_bad_flow_frame_does_not_stop() -> None:
+@pytest.mark.parametrize("ttcs", [(30.0, 1.0, 30.0, 30.0), (30.0, 1.5, 1.5, 1.55)],
+                         ids=["one_bad_frame", "tau_does_not_close"])
+def test_a_short_time_to_contact_that_is_not_an_approach_does_not_stop(ttcs: tuple[float, ...]) -> None:
+    """One bad flow field, or a tau that stays put (expansion from a misfit, not an obstacle closing)."""
     h = harness()
-    for ttc in (30.0, 1.0, 30.0, 30.0):
-        h.send("cmd", DRIVE)
-        h.send("flow", summary(ttc))
-        h.step()
-        assert not h.last("avoidance").stop
-    assert min(h.telemetry("ttc_s")) == 30.0
+    assert feed_flow(h, ttcs) == [False] * len(ttcs)
+    assert min(h.telemetry("ttc_s")) >= 30.0
 
 
 def test_time_to_contact_is_ignored_while_turning_in_place() -> None:
     h = harness()
-    for _ in range(3):
-        h.send("cmd", LocomotionCommand(mode="point_turn", turn_rate_rad_s=0.2))
-        h.send("flow", summary(1.0))
-        h.step()
-    assert not h.last("avoidance").stop
+    assert feed_flow(h, (1.0, 1.0, 1.0), cmd=LocomotionCommand(mode="point_turn", turn_rate_rad_s=0.2)) == [False] * 3
     assert h.telemetry("ttc_s")[-1] == math.inf
-
-
-def test_a_short_time_to_contact_that_does_not_close_does_not_stop() -> None:
-    h = harness()
-    for ttc in (30.0, 1.5, 1.5, 1.55):
-        h.send("cmd", DRIVE)
-        h.send("flow", summary(ttc))
-        h.step()
-        assert not h.last("avoidance").stop, "tau stays put: expansion from a misfit, not an obstacle closing"
 
 
 def test_balance_steers_away_from_the_side_with_more_flow() -> None:
