@@ -41,10 +41,10 @@ class TtcMonitor:
             raise ValueError(f"TtcMonitor: confirm_frames must be >= 1, got {confirm_frames}")
         if not 0 <= min_valid_fraction <= 1:
             raise ValueError(f"TtcMonitor: min_valid_fraction must be in [0, 1], got {min_valid_fraction}")
-        self.window_s = window_s
-        self.confirm_frames = confirm_frames
         if not (0 <= min_closing <= 1):
             raise ValueError(f"TtcMonitor: min_closing must be in [0, 1], got {min_closing}")
+        self.window_s = window_s
+        self.confirm_frames = confirm_frames
         self.min_valid_fraction = min_valid_fraction
         self.min_closing = min_closing
         self._recent: deque[tuple[float, float]] = deque(maxlen=confirm_frames)
@@ -65,9 +65,9 @@ class TtcMonitor:
         check with `min_closing` 0); else inf."""
         if len(self._recent) < self.confirm_frames:
             return math.inf
-        for (t0, tau0), (t1, tau1) in itertools.pairwise(self._recent):
-            if self.min_closing > 0 and tau1 > tau0 - self.min_closing * (t1 - t0):
-                return math.inf
+        if self.min_closing > 0 and any(tau1 > tau0 - self.min_closing * (t1 - t0)
+                                        for (t0, tau0), (t1, tau1) in itertools.pairwise(self._recent)):
+            return math.inf
         return max(tau for _, tau in self._recent)
 
     def _expire(self, now_s: float) -> None:

@@ -105,13 +105,21 @@ def test_balance_steers_away_from_the_side_with_more_flow() -> None:
     assert h.telemetry("balance")[-1] == pytest.approx(0.6)
 
 
-def test_stereo_hazard_on_the_commanded_arc_stops_and_leaves_turns_clear() -> None:
-    h = harness()
-    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, 0.0, 0.0))))
-    h.send("cmd", DRIVE)
-    h.send("hazards", rock_map(1.1))
+def judge_map(h: ComponentHarness, hazards: HazardMap, *, cmd: LocomotionCommand | None = DRIVE,
+              left_m: float = 0.0) -> Avoidance:
+    """One step with the rover at (0, left_m) facing +x, driving `cmd` (None: no command), on `hazards`."""
+    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, left_m, 0.0))))
+    if cmd is not None:
+        h.send("cmd", cmd)
+    h.send("hazards", hazards)
     h.step()
     advice: Avoidance = h.last("avoidance")
+    return advice
+
+
+def test_stereo_hazard_on_the_commanded_arc_stops_and_leaves_turns_clear() -> None:
+    h = harness()
+    advice = judge_map(h, rock_map(1.1))
     assert advice.stop and advice.stop_source == "stereo"
     assert not advice.turn_clear, "the rock lies within the disc a point turn sweeps"
     straight = advice.arcs.index(0.0)
@@ -122,11 +130,7 @@ def test_stereo_hazard_on_the_commanded_arc_stops_and_leaves_turns_clear() -> No
 
 def test_a_rock_further_ahead_leaves_the_sharp_turns_clear_and_no_stop() -> None:
     h = harness()
-    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, 0.0, 0.0))))
-    h.send("cmd", DRIVE)
-    h.send("hazards", rock_map(2.5))
-    h.step()
-    advice = h.last("avoidance")
+    advice = judge_map(h, rock_map(2.5))
     assert not advice.stop and advice.hazard_ahead and advice.turn_clear
     assert h.telemetry("commanded_free_m")[-1] == pytest.approx(2.4 - 0.8, abs=0.11)
     assert 0.0 not in advice.clear_arcs
@@ -135,11 +139,7 @@ def test_a_rock_further_ahead_leaves_the_sharp_turns_clear_and_no_stop() -> None
 
 def test_a_rock_in_the_planning_margin_blocks_the_fan_but_does_not_stop_the_commanded_arc() -> None:
     h = harness()
-    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, 0.05, 0.0))))
-    h.send("cmd", DRIVE)
-    h.send("hazards", rock_map(1.0, width_m=0.1, left_m=0.9))
-    h.step()
-    advice: Avoidance = h.last("avoidance")
+    advice = judge_map(h, rock_map(1.0, width_m=0.1, left_m=0.9), left_m=0.05)
     straight = advice.arcs.index(0.0)
     assert advice.arc_free_m[straight] < 1.0, "the planning swath (0.8 m) reaches the rock at 0.85 m"
     assert h.telemetry("commanded_free_m")[-1] == pytest.approx(3.0), "the wheels (0.7 m) pass it"
@@ -153,22 +153,14 @@ NOT_FORWARD = [LocomotionCommand(mode="stop"), LocomotionCommand(mode="point_tur
 @pytest.mark.parametrize("cmd", NOT_FORWARD, ids=["stop", "point_turn", "reverse"])
 def test_no_forward_drive_commanded_leaves_no_arc_to_judge(cmd: LocomotionCommand) -> None:
     h = harness()
-    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, 0.0, 0.0))))
-    h.send("cmd", cmd)
-    h.send("hazards", rock_map(1.1))
-    h.step()
-    advice: Avoidance = h.last("avoidance")
+    advice = judge_map(h, rock_map(1.1), cmd=cmd)
     assert h.telemetry("commanded_free_m")[-1] == math.inf
     assert not advice.stop
     assert advice.arc_free_m[advice.arcs.index(0.0)] < 0.5, "the fan is still judged for guidance"
 
 
 def test_a_steep_slope_blocks_the_arcs_but_not_a_turn_in_place() -> None:
-    h = harness()
-    h.send("pose", PoseInFrame(pose=Pose(position=Vector3(0.0, 0.0, 0.0))))
-    h.send("hazards", slope_map())
-    h.step()
-    advice = h.last("avoidance")
+    advice = judge_map(harness(), slope_map(), cmd=None)
     assert not advice.clear_arcs and advice.turn_clear
 
 
