@@ -160,7 +160,7 @@ def load(path: str | Path, *, overrides: dict[str, dict[str, Any]] | None = None
 def read_table(path: str | Path) -> dict[str, Any]:
     """A deployment file as a TOML table, with the file it extends merged in (not validated)."""
     p = Path(path)
-    return _table(_read(p, source=str(p)), source=str(p), base_dir=p.parent, chain=(p.resolve(),))
+    return _extended(_parse(_read(p, source=str(p)), source=str(p)), source=str(p), path=p)
 
 
 def loads(text: bytes | str, *, source: str = "<deployment>", overrides: dict[str, dict[str, Any]] | None = None,
@@ -168,10 +168,9 @@ def loads(text: bytes | str, *, source: str = "<deployment>", overrides: dict[st
     """Decode and validate deployment TOML text (`path`: the file it came from, which a file it extends
     is relative to)."""
     raw = text.decode() if isinstance(text, bytes) else text
-    if re.search(r"^\s*extends\s*=", raw, re.MULTILINE):
-        chain = (path.resolve(),) if path is not None else ()
-        raw = tomli_w.dumps(_table(raw, source=source, base_dir=path.parent if path is not None else None,
-                                   chain=chain))
+    table = _parse(raw, source=source)
+    if "extends" in table:
+        raw = tomli_w.dumps(_extended(table, source=source, path=path))
     try:
         spec = msgspec.toml.decode(raw, type=DeploymentFile)
     except msgspec.ValidationError as exc:
@@ -192,25 +191,31 @@ def _read(path: Path, *, source: str) -> str:
         raise DeploymentError(f"{source}: not UTF-8 text: {exc}") from exc
 
 
-def _table(text: str, *, source: str, base_dir: Path | None, chain: tuple[Path, ...]) -> dict[str, Any]:
-    """The TOML table of `text` with what it `extends` merged in (recursively, refusing cycles)."""
+def _parse(text: str, *, source: str) -> dict[str, Any]:
     try:
-        table = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DeploymentError(f"{source}: not valid TOML: {exc}") from exc
+
+
+def _extended(table: dict[str, Any], *, source: str, path: Path | None,
+              chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """`table` (read from `path`) with what it `extends` merged in, recursively, refusing cycles."""
     if "extends" not in table:
         return table
+    table = dict(table)
     name = table.pop("extends")
     if not isinstance(name, str) or not name:
         raise DeploymentError(f"{source}: extends: expected a deployment file name, got {name!r}")
-    if base_dir is None:
+    if path is None:
         raise DeploymentError(f"{source}: extends {name!r}: only a deployment read from a file can extend another")
-    base_path = (base_dir / name).resolve()
+    chain = chain or (path.resolve(),)
+    base_path = (path.parent / name).resolve()
     if base_path in chain:
         cycle = " -> ".join(p.name for p in (*chain, base_path))
         raise DeploymentError(f"{source}: extends {name!r}: a cycle ({cycle})")
-    base = _table(_read(base_path, source=f"{source}: extends {name!r}"), source=str(base_path),
-                  base_dir=base_path.parent, chain=(*chain, base_path))
+    base = _extended(_parse(_read(base_path, source=f"{source}: extends {name!r}"), source=str(base_path)),
+                     source=str(base_path), path=base_path, chain=(*chain, base_path))
     params = table.pop("params", {})
     if not isinstance(params, dict):
         raise DeploymentError(f"{source}: params: expected tables of parameters per component, got {params!r}")
