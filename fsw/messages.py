@@ -80,10 +80,15 @@ def _ext_to_ndarray(code: int, data: memoryview) -> Any:
         raise ValueError(f"unknown extension type {code}")
     (meta_len,) = _HEADER_LEN.unpack_from(data, 0)
     dtype_str, shape = msgspec.msgpack.decode(data[2 : 2 + meta_len])
+    if not isinstance(dtype_str, str):
+        raise ValueError(f"array dtype must be a string, got {dtype_str!r}")
+    if not isinstance(shape, list) or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
+                                              for n in shape):
+        raise ValueError(f"array shape must be a list of non-negative integers, got {shape!r}")
     dtype = np.dtype(dtype_str)
     if dtype.hasobject:
         raise ValueError("object arrays are not allowed")
-    count = int(np.prod(shape)) if shape else 1
+    count = math.prod(shape)
     body = data[2 + meta_len :]
     if len(body) != count * dtype.itemsize:
         raise ValueError(f"array payload has {len(body)} bytes, shape {shape} of {dtype} needs "

@@ -12,7 +12,18 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from fsw.messages import Header, Message, MessageDecodeError, decode, encode, encode_json, json_schema, with_header
+from fsw.messages import (
+    _HEADER_LEN,
+    _NDARRAY_EXT,
+    Header,
+    Message,
+    MessageDecodeError,
+    decode,
+    encode,
+    encode_json,
+    json_schema,
+    with_header,
+)
 from fsw.msgs.core import Event, TelemetryFrame
 from fsw.msgs.foxglove import Pose, PoseInFrame, Quaternion, Time, Vector3
 
@@ -44,6 +55,27 @@ def test_malformed_bytes_raise_a_decode_error_only(data):
         decode(data, Payload, where="/x")
     except MessageDecodeError as exc:
         assert "Payload" in str(exc) and "/x" in str(exc)
+
+
+shapes = st.one_of(
+    st.lists(st.integers(-3, 2**64 - 1), max_size=4),
+    st.lists(st.one_of(st.floats(), st.text(max_size=2), st.booleans(), st.none()), min_size=1, max_size=3),
+    st.integers(-(2**63), 2**64 - 1), st.text(max_size=4), st.none(),
+)
+
+
+@given(dtype=st.one_of(st.sampled_from(["<f8", "|u1", "<i4", "|O", "bogus", ""]), st.integers(-5, 5)),
+       shape=shapes, body=st.binary(max_size=64))
+def test_crafted_array_headers_raise_a_decode_error_only(dtype, shape, body):
+    meta = msgspec.msgpack.encode((dtype, shape))
+    ext = msgspec.msgpack.Ext(_NDARRAY_EXT, _HEADER_LEN.pack(len(meta)) + meta + body)
+    data = msgspec.msgpack.encode({"name": "a", "values": [], "cov": ext})
+    try:
+        back = decode(data, Payload, where="/crafted")
+    except MessageDecodeError as exc:
+        assert "Payload" in str(exc) and "/crafted" in str(exc)
+    else:
+        assert back.cov.nbytes == len(body) and list(back.cov.shape) == shape
 
 
 def test_truncated_array_payload_is_refused_with_reason():

@@ -227,9 +227,9 @@ def test_ground_clear_and_rearm_after_the_condition_went_away():
     assert e.responses.is_active("cam_degrade")
     d = e.clear("cam_degrade", 0.2)
     assert d[0].kind is DecisionKind.CLEAR and d[0].by == "ground"
-    with pytest.raises(UnknownName):
+    with pytest.raises(UnknownName, match="'cam_degrade' has no active response"):
         e.clear("cam_degrade", 0.2)
-    with pytest.raises(UnknownName):
+    with pytest.raises(UnknownName, match="'no_such_thing' is neither an actionpoint"):
         e.clear("no_such_thing", 0.2)
     e.take_frame("camera", {"left_ok": False}, 0.3)
     assert any(x.kind is DecisionKind.TRIP for x in e.evaluate(0.3))
@@ -256,5 +256,5 @@ def test_passive_reports_without_acting_and_set_state_releases():
     assert e.evaluate(0.1)[0].kind is DecisionKind.TRIP
     d = e.set_state("cam_degrade", ApState.DISABLED, 0.2)
     assert d[0].kind is DecisionKind.CLEAR and d[0].by == "state"
-    with pytest.raises(UnknownName):
+    with pytest.raises(UnknownName, match="no actionpoint 'nope'"):
         e.set_state("nope", ApState.ACTIVE, 0.2)

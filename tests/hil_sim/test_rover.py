@@ -94,12 +94,11 @@ def test_slip_grows_with_uphill_slope(soil, a, b):
     assert -0.5 <= model.longitudinal_slip(soil, low) <= 1.0
 
 
-@given(st.floats(-0.6, 0.6))
-def test_sand_slips_more_than_regolith_more_than_bedrock(slope):
+@given(st.floats(0.0, 0.6))
+def test_sand_slips_more_than_regolith_more_than_bedrock_uphill(slope):
     model = SlipModel()
-    if slope >= 0:
-        assert (model.longitudinal_slip(SAND, slope) >= model.longitudinal_slip(REGOLITH, slope)
-                >= model.longitudinal_slip(BEDROCK, slope))
+    assert (model.longitudinal_slip(SAND, slope) >= model.longitudinal_slip(REGOLITH, slope)
+            >= model.longitudinal_slip(BEDROCK, slope))
 
 
 def test_slip_limits_full_on_steep_sand_skid_downhill():

@@ -184,7 +184,7 @@ def test_bad_parameters_refused(params, message):
 
 def test_unknown_parameter_refused():
     image = np.zeros((16, 16), np.uint8)
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="unexpected keyword argument 'window'"):
         dense_lk(image, image, window=5)
 
 
