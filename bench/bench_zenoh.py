@@ -4,17 +4,21 @@
 - a 1 MB image across processes, one way (round trip minus the small reply's one-way time), median:
   raw zenoh putting bytes (zenoh's own SHM transport optimisation), raw zenoh putting a buffer of its
   shared-memory provider, and our bus (typed `Image`, codec, explicit SHM above 64 KiB; and without);
+- with `--kill N`: how long after a part is killed (SIGKILL) the ground reports it lost, N times, on the
+  three-process `toy_split` deployment, beside raw zenoh's own liveliness (a child process holding a
+  token, killed; the time until the parent sees the token gone), same zenoh configuration;
 - with `--sil SECONDS`: the SIL `default` scenario in one process and split over three processes
   (fsw/deployments/sil_split.toml; with `--can` also sil_split_can.toml, CAN over udp_multicast in a
   network namespace), realtime factor of each (median over `--repeats`) and the ratios.
 
-Run: .venv/bin/python bench/bench_zenoh.py [--sil 20 --repeats 3 [--can]]
+Run: .venv/bin/python bench/bench_zenoh.py [--kill 5] [--sil 20 --repeats 3 [--can]]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import socket
 import statistics
 import subprocess
@@ -157,6 +161,84 @@ def measure_latencies(blocks: int = 10) -> dict[str, float]:
     return out
 
 
+def alive_raw(port: int) -> None:
+    """Child of the raw liveliness baseline: hold a token until killed."""
+    session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"]))
+    session.liveliness().declare_token("bench/alive/child")
+    time.sleep(3600)
+
+
+def raw_loss_latency() -> float:
+    """Seconds from killing a child holding a zenoh liveliness token until this process sees it gone."""
+    port = free_port()
+    session = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    up, gone = threading.Event(), threading.Event()
+
+    def changed(sample: zenoh.Sample) -> None:
+        (up if sample.kind == zenoh.SampleKind.PUT else gone).set()
+
+    session.liveliness().declare_subscriber("bench/alive/**", changed)
+    child = subprocess.Popen([sys.executable, __file__, "alive-raw", str(port)], cwd=ROOT)
+    try:
+        if not up.wait(30.0):
+            raise RuntimeError("raw liveliness: the child's token did not appear within 30 s")
+        time.sleep(1.0)
+        killed = time.monotonic()
+        child.kill()
+        if not gone.wait(30.0):
+            raise RuntimeError("raw liveliness: the token did not vanish within 30 s")
+        return time.monotonic() - killed
+    finally:
+        child.kill()
+        child.wait()
+        session.close()
+
+
+def split_loss_latency(tmp: Path) -> float:
+    """Seconds from killing the flight part of a running `toy_split` until the ground prints it lost."""
+    text = (ROOT / "fsw" / "deployments" / "toy_split.toml").read_text()
+    text = re.sub(r"tcp/127\.0\.0\.1:\d+", f"tcp/127.0.0.1:{free_port()}", text)
+    text = re.sub(r"^duration_s = .*$", "duration_s = 600.0", text, flags=re.M)
+    dep = tmp / f"split{time.monotonic_ns()}.toml"
+    dep.write_text(text.replace('rover_id = "toy"', f'rover_id = "kill{time.monotonic_ns()}"'))
+
+    def part(name: str, *extra: str) -> subprocess.Popen[str]:
+        return subprocess.Popen([sys.executable, "-m", "fsw.cli", "node", "--deployment", str(dep), "--part", name,
+                                 *extra], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def read_until(proc: subprocess.Popen[str], text: str) -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if text in line:
+                return
+        raise RuntimeError(f"ground exited before printing {text!r}")
+
+    procs = {"ground": part("ground", "--out", str(tmp / dep.stem)), "flight": part("flight"), "hw": part("hw")}
+    try:
+        read_until(procs["ground"], "peers up")
+        time.sleep(2.0)
+        killed = time.monotonic()
+        procs["flight"].kill()
+        read_until(procs["ground"], "node 'flight' lost")
+        return time.monotonic() - killed
+    finally:
+        for proc in procs.values():
+            proc.kill()
+            proc.wait()
+
+
+def bench_kill(repeats: int) -> None:
+    raw, ours = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeats):
+            raw.append(raw_loss_latency())
+            ours.append(split_loss_latency(Path(tmp)))
+    print(f"killed process reported lost (median of {repeats}): raw zenoh liveliness "
+          f"{statistics.median(raw) * 1e3:.0f} ms, our ground (3-process toy_split) "
+          f"{statistics.median(ours) * 1e3:.0f} ms (worst {max(ours) * 1e3:.0f} ms), ratio "
+          f"{statistics.median(ours) / statistics.median(raw):.2f} (target: reported within 1 s)")
+
+
 def sil_run(variant: str, seconds: float, out: Path) -> float:
     """Realtime factor of one SIL `default` run: `single` (one process), `split` (sil_split.toml) or
     `split_can` (sil_split_can.toml, in a network namespace). For a split, the clock leader's own figure
@@ -192,6 +274,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--sil", type=float, default=0.0, help="also run the SIL split vs single (sim seconds)")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--kill", type=int, default=0, help="also time N kill-to-reported-lost rounds")
     parser.add_argument("--can", action="store_true",
                         help="with --sil: also the split with CAN over udp_multicast (needs unshare -rn)")
     args = parser.parse_args()
@@ -202,6 +285,8 @@ def main() -> None:
           f"{t['raw_image_shm'] * 1e3:.2f} ms; our bus Image {t['ours_image'] * 1e3:.2f} ms with SHM buffers "
           f"(ratio {t['ours_image'] / t['raw_image']:.2f} vs raw bytes, {t['ours_image'] / t['raw_image_shm']:.2f} "
           f"vs raw SHM), {t['ours_no_shm_image'] * 1e3:.2f} ms without (target <= 1 ms)")
+    if args.kill > 0:
+        bench_kill(args.kill)
     if args.sil > 0:
         bench_sil(args.sil, args.repeats, ["single", "split", *(["split_can"] if args.can else [])])
 
@@ -211,5 +296,7 @@ if __name__ == "__main__":
         echo_raw(int(sys.argv[2]))
     elif len(sys.argv) == 3 and sys.argv[1] == "echo-bus":
         echo_bus(int(sys.argv[2]))
+    elif len(sys.argv) == 3 and sys.argv[1] == "alive-raw":
+        alive_raw(int(sys.argv[2]))
     else:
         main()

@@ -168,6 +168,15 @@ def for_part(dep: Deployment, part: str) -> Deployment:
     return dataclasses.replace(dep, spec=spec)
 
 
+# Margins, not handshakes (the lock-step clock itself is exact: every clock message carries its sender's
+# message counts). SETTLE_S: after the peers' tokens are up, before the first tick, and after the last
+# one, before this session closes, so that its final samples leave. GROUND_GRACE_S: after the leader's
+# stop, samples a follower sent before its last `done` travel on another link than the stop and may
+# still be on their way to the recorder.
+SETTLE_S = 0.2
+GROUND_GRACE_S = 0.3
+
+
 class PeerWatch:
     """Liveliness of the other parts: who is up, and a log of losses with their times."""
 
@@ -200,6 +209,16 @@ class PeerWatch:
             return self._cond.wait_for(lambda: self.expected <= self.alive, timeout=timeout_s)
 
 
+def wait_for_peers(name: str, watch: PeerWatch, timeout_s: float = 30.0) -> bool:
+    """Wait until every other part's liveliness token is up, and say so (or who is missing)."""
+    if watch.wait_for_all(timeout_s=timeout_s):
+        print(f"part {name}: peers up: {', '.join(sorted(watch.expected))}", flush=True)
+        return True
+    missing = ", ".join(sorted(watch.expected - watch.alive))
+    print(f"part {name}: peers did not come up within {timeout_s:g} s: {missing}", flush=True)
+    return False
+
+
 def main(args: argparse.Namespace) -> int:
     if args.all:
         return launch_all(args)
@@ -229,17 +248,15 @@ def main(args: argparse.Namespace) -> int:
     peers_stepping = set(stepping) - {part.name}
     watch.on_lost.append(lambda node: clock.abort(f"part '{node}' lost") if node in peers_stepping else None)
     bus.announce(part.name)
-    if not watch.wait_for_all(timeout_s=30.0):
-        missing = ", ".join(sorted(others - watch.alive))
-        print(f"part {part.name}: peers did not come up within 30 s: {missing}", flush=True)
+    if not wait_for_peers(part.name, watch):
         bus.close()
         return EXIT_FAILED
-    time.sleep(0.2)
+    time.sleep(SETTLE_S)
     code = EXIT_OK
     try:
         system.run(duration)
         clock.finish(system.scheduler.tick - 1)
-        time.sleep(0.2)
+        time.sleep(SETTLE_S)
     except LockstepTimeout as exc:
         print(f"part {part.name}: stopped: {exc}", flush=True)
         clock.finish(-1)
@@ -277,12 +294,14 @@ def _ground(dep: Deployment, name: str, bus: ZenohBus, watch: PeerWatch, out: Pa
 
     bus.tap(on_clock)
     bus.announce(name)
-    watch.wait_for_all(timeout_s=30.0)
+    if not wait_for_peers(name, watch):
+        system.close()
+        return EXIT_FAILED
     leader = next((p.name for p in dep.spec.parts if p.clock_leader), "")
     while not stopped.wait(0.05):
         if (watch.lost and not watch.alive) or any(n == leader for n, _ in watch.lost):
             break
-    time.sleep(0.3)
+    time.sleep(GROUND_GRACE_S)
     system.scheduler.tick = last_tick[0] + 1
     summary = system.summary()
     summary["nodes_lost"] = [{"node": n, "t_wall": t} for n, t in watch.lost]

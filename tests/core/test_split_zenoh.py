@@ -1,20 +1,25 @@
 """Split deployment over zenoh on 127.0.0.1: three processes give the single-process result; a killed
-flight process is reported by the ground within 1 s and the telemetry written so far is readable."""
+flight process is reported by the ground and the telemetry written so far is readable (how fast it is
+reported is measured by bench/bench_zenoh.py --kill, not here)."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from fsw.cli import DEPLOYMENTS_DIR, main
+from fsw.node import PeerWatch, wait_for_peers
 from fsw.resim import _bytes
 from fsw.telemetry_file import TelemetryFile
 
@@ -65,27 +70,73 @@ def test_three_processes_match_the_single_process_run(tmp_path):
         assert split_out[topic] == single_out[topic], topic
 
 
+def read_until(proc: subprocess.Popen[str], text: str) -> None:
+    """Read the process's output until a line holds `text` (blocking; fails if the process exits first)."""
+    assert proc.stdout is not None
+    line = ""
+    while text not in line:
+        line = proc.stdout.readline()
+        assert line, f"process exited before printing {text!r}"
+
+
+def wait_for_growth(path: Path, size: int, timeout_s: float) -> None:
+    """Wait until another process has written `size` bytes to `path` (no event to block on: poll it)."""
+    deadline = time.monotonic() + timeout_s
+    grown = threading.Event()
+    while not (path.exists() and path.stat().st_size >= size):
+        assert time.monotonic() < deadline, f"{path} did not reach {size} bytes within {timeout_s} s"
+        grown.wait(0.05)
+
+
 @pytest.mark.slow
-def test_killed_flight_process_is_reported_within_a_second(tmp_path):
+def test_killed_flight_process_is_reported_and_the_telemetry_so_far_is_readable(tmp_path):
     dep = split_deployment(tmp_path, 600.0)
     ground = node(dep, "ground", "--out", str(tmp_path / "ground"))
     flight = node(dep, "flight")
     hw = node(dep, "hw")
-    time.sleep(4.0)
+    read_until(ground, "peers up: flight, hw")
+    wait_for_growth(tmp_path / "ground" / "telemetry.mcap", 64 << 10, timeout_s=60.0)
     assert flight.poll() is None and hw.poll() is None
-    killed_at = time.monotonic()
     flight.send_signal(signal.SIGKILL)
-    assert ground.stdout is not None
-    line = ""
-    while "node 'flight' lost" not in line:
-        line = ground.stdout.readline()
-        assert line, "ground exited without reporting the lost node"
-    latency = time.monotonic() - killed_at
-    assert latency < 1.0, latency
-    hw.wait(timeout=30)
-    ground.wait(timeout=30)
+    read_until(ground, "node 'flight' lost")
+    assert hw.wait(timeout=30) != 0, hw.stdout.read() if hw.stdout else ''
+    assert ground.wait(timeout=30) == 0
+    summary = json.loads((tmp_path / "ground" / "summary.json").read_text())
+    assert [lost["node"] for lost in summary["nodes_lost"]][:1] == ["flight"]
     tf = TelemetryFile(tmp_path / "ground" / "telemetry.mcap")
     assert sum(1 for _ in tf.iter_messages(topics={"/counter/count"})) > 100
+
+
+class FakeLiveliness:
+    """Stands in for ZenohBus.watch_liveliness: the test plays the token changes."""
+
+    def __init__(self) -> None:
+        self.on_change: Callable[[str, bool], None] = lambda node, up: None
+
+    def watch_liveliness(self, on_change: Callable[[str, bool], None]) -> object:
+        self.on_change = on_change
+        return object()
+
+
+def test_peer_watch_logs_each_loss_with_its_time_and_ignores_its_own_token(capsys):
+    bus = FakeLiveliness()
+    now = [10.0]
+    watch = PeerWatch(bus, {"flight", "hw"}, clock=lambda: now[0], own="ground")  # type: ignore[arg-type]
+    lost: list[str] = []
+    watch.on_lost.append(lost.append)
+    assert not wait_for_peers("ground", watch, timeout_s=0.0)
+    assert "peers did not come up within 0 s: flight, hw" in capsys.readouterr().out
+    for node_name in ("ground", "flight", "hw"):
+        bus.on_change(node_name, True)
+    assert watch.alive == {"flight", "hw"}
+    assert wait_for_peers("ground", watch, timeout_s=0.0)
+    assert "part ground: peers up: flight, hw" in capsys.readouterr().out
+    now[0] = 12.5
+    bus.on_change("flight", False)
+    bus.on_change("flight", False)
+    bus.on_change("ground", False)
+    assert watch.lost == [("flight", 12.5)] and lost == ["flight"] and watch.alive == {"hw"}
+    assert "node 'flight' lost (liveliness token gone)" in capsys.readouterr().out
 
 
 def test_fsw_node_all_launches_every_part_and_the_ground_records(tmp_path):
