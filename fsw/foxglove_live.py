@@ -6,11 +6,35 @@ on a recording works live and vice versa. The server's time follows simulated ti
 
 from __future__ import annotations
 
+import threading
+from collections import Counter
 from typing import Any
 
 import foxglove
+from foxglove.websocket import ChannelView, Client, ServerListener
 
 from fsw.recorder import channel_layout
+
+
+class SubscriptionCount(ServerListener):
+    """How many clients subscribe to each topic, and a way to wait for the first one."""
+
+    def __init__(self) -> None:
+        self.by_topic: Counter[str] = Counter()
+        self._cond = threading.Condition()
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        with self._cond:
+            self.by_topic[channel.topic] += 1
+            self._cond.notify_all()
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        with self._cond:
+            self.by_topic[channel.topic] = max(self.by_topic[channel.topic] - 1, 0)
+
+    def wait_for(self, topic: str, timeout_s: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: self.by_topic[topic] > 0, timeout=timeout_s)
 
 
 class LiveServer:
@@ -20,7 +44,9 @@ class LiveServer:
         if host not in ("127.0.0.1", "localhost", "::1"):
             raise ValueError(f"live server binds to loopback only, not {host!r}")
         self.context = foxglove.Context()
-        self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
+        self.subscriptions = SubscriptionCount()
+        self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
+                                            server_listener=self.subscriptions)
         self.port = self.server.port
         self._channels: dict[tuple[str, type], tuple[foxglove.Channel, Any]] = {}
         self._last_time_ns = -1

@@ -33,18 +33,13 @@ def test_client_receives_advertised_channels_and_messages():
         channel = next(c for c in advert["channels"] if c["topic"] == "/counter/count")
         assert channel["encoding"] == "json" and channel["schemaEncoding"] == "jsonschema"
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel["id"]}]}))
-        payload = None
-        for seq in range(2, 200):
-            server.record("/counter/count", Sample(header=Header(seq=seq, stamp_ns=10 * seq), value=2.0))
-            ws.settimeout(0.05)
-            try:
-                frame = ws.recv()
-            except websocket.WebSocketTimeoutException:
-                continue
-            if isinstance(frame, bytes) and frame[0] == 1:
-                payload = frame
-                break
-        assert payload is not None and b'"value":2.0' in payload
+        assert server.subscriptions.wait_for("/counter/count", timeout_s=10.0)
+        server.record("/counter/count", Sample(header=Header(seq=2, stamp_ns=20), value=2.0))
+        frame = ws.recv()
+        while not (isinstance(frame, bytes) and frame[0] == 1):
+            frame = ws.recv()
+        assert b'"value":2.0' in frame
+        assert server.sent == 2
         ws.close()
     finally:
         server.close()

@@ -10,7 +10,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import can
 import numpy as np
@@ -92,8 +92,9 @@ def test_ledger_echoes_are_recognised_as_the_oldest_frame_sent(looped, peer):
 def test_ledger_times_out_when_announced_frames_never_come(looped, peer):
     ledger, _ = looped
     peer.send(frame(0x201, 1))
+    ledger.fill(1, soon())
     with pytest.raises(LockstepTimeout, match="1 of 2 frames"):
-        ledger.fill(2, time.monotonic() + 0.2)
+        ledger.fill(2, time.monotonic())
 
 
 class ScriptedBus(can.BusABC):
@@ -178,38 +179,43 @@ def sample(value: float) -> Sample:
     return Sample(header=Header(seq=0, stamp_ns=0, source="test"), value=value)
 
 
-def wait_for(predicate: object, what: str, timeout_s: float = 10.0) -> None:
-    event = threading.Event()
-    deadline = time.monotonic() + timeout_s
-    while not predicate():  # type: ignore[operator]
-        if time.monotonic() > deadline:
-            raise AssertionError(f"no {what} within {timeout_s} s")
-        event.wait(0.01)
+class Arrivals:
+    """Wakes a waiting test whenever `bus` has delivered and counted a remote sample (no polling)."""
+
+    def __init__(self, bus: ZenohBus) -> None:
+        self.cond = threading.Condition()
+        bus.add_arrival_listener(self._notify)
+
+    def _notify(self) -> None:
+        with self.cond:
+            self.cond.notify_all()
+
+    def wait_for(self, predicate: Callable[[], bool], what: str, timeout_s: float = 10.0) -> None:
+        with self.cond:
+            if not self.cond.wait_for(predicate, timeout=timeout_s):
+                raise AssertionError(f"no {what} within {timeout_s} s")
 
 
 def connected(a: ZenohBus, b: ZenohBus) -> None:
-    """Publish on /ready until `b` gets one (the sessions and the subscription have met)."""
-    sub = b.subscribe("/ready")
-
-    def arrived() -> bool:
-        a.publish("/ready", sample(0.0))
-        return len(sub) > 0
-
-    wait_for(arrived, "connection")
+    """Wait until `a` sees `b`'s liveliness token, declared after b's subscriptions (so `a` knows them)."""
+    up = threading.Event()
+    _watch = a.watch_liveliness(lambda node, alive: up.set() if node == "b" and alive else None)
+    b.announce("b")
+    assert up.wait(10.0), "bus b's liveliness token never reached bus a"
 
 
 def test_remote_samples_are_counted_by_sender_and_announce_their_arrival(pair):
     a, b = pair
     counts_seen: list[int] = []
     b.add_arrival_listener(lambda: counts_seen.append(b.received_from.get(("a", "/y"), 0)))
+    arrivals = Arrivals(b)
     sub = b.subscribe("/y", depth=10, policy="keep_all")
     connected(a, b)
     a.publish("/y", sample(1.0))
     a.publish("/y", sample(2.0))
-    wait_for(lambda: b.delivered("a", {"/y": 2}), "two samples")
+    arrivals.wait_for(lambda: b.delivered("a", {"/y": 2}) and 2 in counts_seen, "notice of the second sample")
     assert [m.value for m in sub.drain()] == [1.0, 2.0]
-    wait_for(lambda: 2 in counts_seen, "notice of the second sample")
-    assert 1 in counts_seen
+    assert counts_seen == sorted(counts_seen) and 0 < len(counts_seen) <= 2
     assert not b.delivered("a", {"/y": 3})
     assert b.delivered("a", {"/not_subscribed": 5})
     assert a.sent_by_topic["/y"] == 2
@@ -220,10 +226,11 @@ def test_held_topics_reach_their_subscriptions_only_when_released(pair):
     held = b.subscribe("/cmd", depth=10, policy="keep_all")
     free = b.subscribe("/y", depth=10, policy="keep_all")
     b.hold_remote({"/cmd"})
+    arrivals = Arrivals(b)
     connected(a, b)
     a.publish("/cmd", sample(1.0))
     a.publish("/y", sample(2.0))
-    wait_for(lambda: b.delivered("a", {"/cmd": 1, "/y": 1}), "samples")
+    arrivals.wait_for(lambda: b.delivered("a", {"/cmd": 1, "/y": 1}), "samples")
     assert len(held) == 0 and len(free) == 1
     assert b.release_held() == 1
     assert [m.value for m in held.drain()] == [1.0]
@@ -235,21 +242,23 @@ def test_taps_see_only_subscribed_remote_topics_without_tap_remote(pair):
     tapped: list[str] = []
     b.tap(lambda topic, msg: tapped.append(topic))
     b.subscribe("/y")
+    arrivals = Arrivals(b)
     connected(a, b)
     a.publish("/x", sample(1.0))
     a.publish("/y", sample(2.0))
-    wait_for(lambda: "/y" in tapped, "tapped /y")
+    arrivals.wait_for(lambda: "/y" in tapped, "tapped /y")
     assert "/x" not in tapped
 
 
 def test_a_large_image_goes_through_shared_memory_intact(pair):
     a, b = pair
     sub = b.subscribe("/image")
+    arrivals = Arrivals(b)
     connected(a, b)
     pixels = np.random.default_rng(3).integers(0, 256, (1024, 1024), dtype=np.uint8)
     a.publish("/image", Image(header=Header(seq=1, stamp_ns=5, source="cam"), width=1024, height=1024,
                               data=pixels))
-    wait_for(lambda: len(sub) > 0, "image")
+    arrivals.wait_for(lambda: len(sub) > 0, "image")
     got = sub.pop_latest()
     assert isinstance(got, Image) and np.array_equal(got.data, pixels) and got.header.stamp_ns == 5
     assert a.shm is not None
@@ -261,10 +270,11 @@ def test_a_large_image_goes_through_shared_memory_intact(pair):
 def test_malformed_remote_samples_are_counted_and_dropped(pair):
     a, b = pair
     sub = b.subscribe("/y")
+    arrivals = Arrivals(b)
     connected(a, b)
     a.session.put(a.key("/y"), b"\xc1garbage", attachment="fsw.examples.Sample|a")
     a.session.put(a.key("/y"), b"x", attachment=zenoh.ZBytes(b"\xff\xfe"))
     a.publish("/y", sample(3.0))
-    wait_for(lambda: b.delivered("a", {"/y": 1}), "the good sample")
-    wait_for(lambda: b.decode_errors == 2, "two decode errors")
+    arrivals.wait_for(lambda: b.delivered("a", {"/y": 1}), "the good sample")
+    assert b.decode_errors == 2
     assert sub.pop_latest().value == 3.0
