@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import multiprocessing
 import statistics
 import time
 import tomllib
@@ -40,7 +41,7 @@ from rich.progress import Progress
 from rich.table import Table
 
 from fsw import deployment as deployment_mod
-from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError
+from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError, check_at_least, check_duration
 from fsw.msgs.core import TelemetryFrame
 from fsw.runtime import System, write_summary
 
@@ -325,8 +326,10 @@ def judge(spec: RunSpec, summary: dict[str, Any], wall_s: float, timing: RunTimi
 
 
 def _run_local(specs: list[RunSpec], workers: int, tick: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]:
+    """Runs in worker processes started fresh ("spawn"): forking a process whose OpenMP, numba or zenoh
+    threads are running can leave the child hung or the pool broken."""
     results = []
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [pool.submit(run_one, s) for s in specs]
         for fut in as_completed(futures):
             results.append(fut.result())
@@ -435,7 +438,16 @@ def _latency_target(where: str, fault: dict[str, Any] | None) -> tuple[tuple[str
     return tuple((unit, float(limit)) for unit, limit in fault["latency"].items())
 
 
+def check_options(args: argparse.Namespace) -> None:
+    """The numeric options, before anything is read or written."""
+    check_at_least("--seeds", args.seeds, 1)
+    check_at_least("--workers", args.workers, 1)
+    check_at_least("--nominal", args.nominal, 0)
+    check_duration("--duration", args.duration)
+
+
 def main(args: argparse.Namespace) -> int:
+    check_options(args)
     scenario = importlib.import_module("hil_sim.scenario")
     base = scenario.resolve(args.scenario)
     matrix = load_matrix(args.matrix)
@@ -443,8 +455,6 @@ def main(args: argparse.Namespace) -> int:
     unknown = [k for k in kinds if k not in matrix.faults]
     if unknown:
         raise UsageError(f"--faults: unknown fault kinds {', '.join(unknown)} (known: {', '.join(matrix.faults)})")
-    if args.seeds < 1:
-        raise UsageError("--seeds must be >= 1")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     deployment = deployment_variant(scenario.load(base).deployment_path, matrix, out)

@@ -1,7 +1,7 @@
 """`fsw`: run scenarios and deployments, check files, replay and report telemetry, run campaigns.
 
 Exit codes: 0 done, 1 the run finished but failed its mission or checks, 2 bad input (file, option,
-parameter), 3 an internal error.
+parameter), 3 an internal error (one line on stderr; set FSW_DEBUG=1 for the traceback).
 """
 
 from __future__ import annotations
@@ -9,7 +9,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
+import os
+import re
 import sys
+import tomllib
+import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -19,6 +24,12 @@ from fsw import deployment as deployment_mod
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
 DEPLOYMENTS_DIR = Path(__file__).parent / "deployments"
+
+DEBUG_ENV = "FSW_DEBUG"
+"""Set (to anything but empty or 0) to print the traceback of an internal error."""
+
+SCENARIO_TABLES = frozenset({"scenario", "world"})
+"""Top-level tables that make a TOML file a scenario (for `fsw check`); anything else is a deployment."""
 
 
 class UsageError(Exception):
@@ -46,6 +57,18 @@ def _parse_set(values: Sequence[str]) -> dict[str, dict[str, Any]]:
     return overrides
 
 
+def check_duration(option: str, value: float | None) -> None:
+    """A time limit from the command line: None (the file's own) or a finite number > 0."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{option}: must be a finite number > 0, got {value}")
+
+
+def check_at_least(option: str, value: int | None, minimum: int) -> None:
+    """A count or seed from the command line: None (the default) or an integer >= `minimum`."""
+    if value is not None and value < minimum:
+        raise UsageError(f"{option}: must be >= {minimum}, got {value}")
+
+
 def resolve_deployment(name: str) -> Path:
     """A deployment given as a path or as the name of a shipped one (`toy`, `sil`)."""
     p = Path(name)
@@ -67,8 +90,9 @@ def cmd_check(args: argparse.Namespace) -> int:
     path = Path(args.file)
     if not path.exists():
         raise UsageError(f"{path}: no such file")
-    text = path.read_bytes()
-    if b"[scenario]" in text or b"[world]" in text:
+    if not path.is_file():
+        raise UsageError(f"{path}: not a file")
+    if SCENARIO_TABLES & _top_level_keys(path):
         check_scenario: Callable[[Path], str] = _lazy("hil_sim.scenario", "check_file")
         print(check_scenario(path))
         return EXIT_OK
@@ -77,6 +101,18 @@ def cmd_check(args: argparse.Namespace) -> int:
     print(f"{path}: deployment {dep.spec.name!r} OK: {len(dep.plans)} components in "
           f"{len(dep.groups)} rate groups, {n_conn} connections")
     return EXIT_OK
+
+
+def _top_level_keys(path: Path) -> set[str]:
+    """The top-level keys of a TOML file (what kind of file it is); an unreadable one is bad input."""
+    try:
+        return set(tomllib.loads(path.read_text()))
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{path}: not UTF-8 text: {exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"{path}: not valid TOML: {exc}") from exc
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -184,17 +220,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         code: int = args.func(args)
-    except (UsageError, deployment_mod.DeploymentError, FileNotFoundError) as exc:
+    except (UsageError, ValueError) as exc:
         print(f"fsw {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except ValueError as exc:
-        print(f"fsw {args.command}: error: {exc}", file=sys.stderr)
+    except re.error as exc:
+        print(f"fsw {args.command}: error: bad pattern {exc.pattern!r}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        print(f"fsw {args.command}: error: {_os_error_text(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except ModuleNotFoundError as exc:
         print(f"fsw {args.command}: not available in this installation: {exc}", file=sys.stderr)
         return EXIT_INTERNAL
+    except Exception as exc:
+        if os.environ.get(DEBUG_ENV, "") not in ("", "0"):
+            traceback.print_exc()
+        print(f"fsw {args.command}: internal error: {type(exc).__name__}: {exc} "
+              f"(set {DEBUG_ENV}=1 for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
     return code
 
 
+def _os_error_text(exc: OSError) -> str:
+    """`path: reason` of a file-system error (both paths of a rename or copy)."""
+    reason = exc.strerror or str(exc)
+    if exc.filename is None:
+        return reason
+    if exc.filename2 is not None:
+        return f"{exc.filename} -> {exc.filename2}: {reason}"
+    return f"{exc.filename}: {reason}"
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run as `python -m fsw.cli`, this file is `__main__`; the commands raise `fsw.cli.UsageError`, so run the
+    # main of `fsw.cli` itself, whose except clauses know that class.
+    sys.exit(importlib.import_module("fsw.cli").main())

@@ -12,15 +12,17 @@ what differs. What runs, and what a run records, is the merged deployment.
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import msgspec
 import tomli_w
 
+from bus import BACKENDS
 from fsw import registry
 from fsw.component import Component
 from fsw.params import ParameterError, Params, load_params
@@ -29,6 +31,13 @@ from fsw.scheduler import RateGroupSpec, RestartPolicy
 
 class DeploymentError(ValueError):
     """A deployment file was refused; the message names the file and the entry."""
+
+
+RECORDER_COMPRESSIONS = ("lz4", "zstd", "none")
+"""What `recorder.compression` may be (the MCAP chunk compressions the recorder writes)."""
+
+Positive = Annotated[float, msgspec.Meta(gt=0)]
+PositiveInt = Annotated[int, msgspec.Meta(gt=0)]
 
 
 class RateGroupEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -58,8 +67,8 @@ class ConnectionEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, r
 
 
 class SchedulerEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    base_rate_hz: float = 100.0
-    health_period_s: float = 1.0
+    base_rate_hz: Positive = 100.0
+    health_period_s: Positive = 1.0
     allow_fault_injection: bool = False
 
 
@@ -71,8 +80,8 @@ class BusEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class RecorderEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     enabled: bool = True
     compression: str = "lz4"
-    chunk_size: int = 1 << 20
-    flush_interval_s: float = 1.0
+    chunk_size: PositiveInt = 1 << 20
+    flush_interval_s: Positive = 1.0
     exclude: list[str] = []
 
 
@@ -91,8 +100,8 @@ class PartEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class DeploymentFile(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str
     description: str = ""
-    seed: int = 0
-    duration_s: float = 10.0
+    seed: Annotated[int, msgspec.Meta(ge=0)] = 0
+    duration_s: Positive = 10.0
     scheduler: SchedulerEntry = SchedulerEntry()
     rate_groups: list[RateGroupEntry] = []
     bus: BusEntry = BusEntry()
@@ -138,7 +147,8 @@ class Deployment:
         for p in self.plans:
             if p.entry.name == name:
                 return p
-        raise KeyError(name)
+        known = ", ".join(p.entry.name for p in self.plans) or "none"
+        raise DeploymentError(f"{self.source}: no component {name!r} (components: {known})")
 
     def part(self, name: str) -> PartEntry:
         for p in self.spec.parts:
@@ -174,12 +184,33 @@ def loads(text: bytes | str, *, source: str = "<deployment>", overrides: dict[st
     try:
         spec = msgspec.toml.decode(raw, type=DeploymentFile)
     except msgspec.ValidationError as exc:
-        raise DeploymentError(f"{source}: {exc}") from exc
+        raise DeploymentError(f"{source}: {_entry_error(str(exc), _parse(raw, source=source))}") from exc
     except msgspec.DecodeError as exc:
         raise DeploymentError(f"{source}: not valid TOML: {exc}") from exc
     dep = validate(spec, source=source, overrides=overrides)
     dep.text = raw
     return dep
+
+
+_AT = re.compile(r"^(?P<reason>.*) - at `\$\.?(?P<key>[^`]*)`$", re.DOTALL)
+_STEP = re.compile(r"\.?([^.\[]+)|\[(\d+)\]")
+
+
+def _entry_error(text: str, table: dict[str, Any]) -> str:
+    """A msgspec validation message as `key: reason, got value` (the value looked up in the TOML table)."""
+    at = _AT.match(text)
+    if at is None:
+        return text[:1].lower() + text[1:]
+    key, reason = at["key"], at["reason"][:1].lower() + at["reason"][1:]
+    value: Any = table
+    for name, index in _STEP.findall(key):
+        try:
+            value = value[int(index)] if index else value[name]
+        except (KeyError, IndexError, TypeError):
+            return f"{key}: {reason}"
+    if isinstance(value, dict):
+        return f"{key}: {reason}"
+    return f"{key}: {reason} ({value!r})" if ", got `" in reason else f"{key}: {reason}, got {value!r}"
 
 
 def _read(path: Path, *, source: str) -> str:
@@ -236,6 +267,7 @@ def _extended(table: dict[str, Any], *, source: str, path: Path | None,
 def validate(spec: DeploymentFile, *, source: str,
              overrides: dict[str, dict[str, Any]] | None = None) -> Deployment:
     """Every check that can be made before anything runs."""
+    _validate_settings(spec, source)
     groups = _validate_groups(spec, source)
     plans: dict[str, ComponentPlan] = {}
     for i, entry in enumerate(spec.components):
@@ -280,6 +312,32 @@ def validate(spec: DeploymentFile, *, source: str,
                                       f"({in_port.msg_type.__name__}) is not connected")
     _validate_parts(spec, plans, source)
     return Deployment(source, spec, groups, list(plans.values()), overrides=dict(overrides or {}))
+
+
+def _validate_settings(spec: DeploymentFile, source: str) -> None:
+    """The run-wide settings: finite times, a known bus backend and compression, patterns that compile."""
+    times = {"duration_s": spec.duration_s, "scheduler.base_rate_hz": spec.scheduler.base_rate_hz,
+             "scheduler.health_period_s": spec.scheduler.health_period_s,
+             "recorder.flush_interval_s": spec.recorder.flush_interval_s}
+    for key, value in times.items():
+        if not (math.isfinite(value) and value > 0):
+            raise DeploymentError(f"{source}: {key}: must be a finite number > 0, got {value}")
+    if spec.seed < 0:
+        raise DeploymentError(f"{source}: seed: must be >= 0, got {spec.seed}")
+    if spec.bus.backend not in BACKENDS:
+        raise DeploymentError(f"{source}: bus.backend: unknown bus backend {spec.bus.backend!r} "
+                              f"(known: {', '.join(sorted(BACKENDS))})")
+    recorder = spec.recorder
+    if recorder.compression not in RECORDER_COMPRESSIONS:
+        raise DeploymentError(f"{source}: recorder.compression: must be one of {', '.join(RECORDER_COMPRESSIONS)}, "
+                              f"got {recorder.compression!r}")
+    if recorder.chunk_size <= 0:
+        raise DeploymentError(f"{source}: recorder.chunk_size: must be > 0, got {recorder.chunk_size}")
+    for i, pattern in enumerate(recorder.exclude):
+        try:
+            re.compile(pattern)
+        except re.error as exc:
+            raise DeploymentError(f"{source}: recorder.exclude[{i}]: bad pattern {pattern!r}: {exc}") from exc
 
 
 def _validate_groups(spec: DeploymentFile, source: str) -> list[RateGroupSpec]:

@@ -34,6 +34,7 @@ class ParameterError(ValueError):
 
 _PATH = re.compile(r"at `\$\.([A-Za-z0-9_]+)")
 _UNKNOWN = re.compile(r"unknown field `([^`]+)`")
+_NAMED = re.compile(r"^(([A-Za-z_][A-Za-z0-9_]*)[A-Za-z0-9_.\[\]]*): (.+)$", re.DOTALL)
 
 
 def allowed_range(params_type: type[Params], name: str) -> str:
@@ -71,10 +72,23 @@ def load_params(component: str, params_type: type[P], values: dict[str, Any]) ->
             known = ", ".join(params_type.__struct_fields__) or "none"
             raise ParameterError(component, unknown.group(1), f"unknown parameter (known: {known})") from exc
         path = _PATH.search(text)
-        name = path.group(1) if path else "?"
+        if path is None:
+            name, reason = _checked_field(params_type, text)
+            raise ParameterError(component, name, reason) from exc
+        name = path.group(1)
         given = values.get(name, "<missing>")
-        allowed = allowed_range(params_type, name) if path else ""
+        allowed = allowed_range(params_type, name)
         raise ParameterError(component, name, f"value {given!r} refused: {text}; allowed: {allowed}") from exc
+
+
+def _checked_field(params_type: type[Params], text: str) -> tuple[str, str]:
+    """(parameter, reason) of an error raised by a parameter set's own checks (`__post_init__`), which
+    msgspec reports without a path: the parameter named at the start of the message (`name: reason` or
+    `name.sub: reason`) when it is one of the set's fields, else `params` with the whole message."""
+    named = _NAMED.match(text)
+    if named and named.group(2) in params_type.__struct_fields__:
+        return named.group(1), named.group(3)
+    return "params", text
 
 
 def update_params(component: str, current: P, name: str, value: Any) -> P:

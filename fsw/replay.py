@@ -99,6 +99,16 @@ class ReplayStats:
         return 1e3 * ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
 
 
+def _topic_pattern(option: str, pattern: str | None) -> re.Pattern[str] | None:
+    """The compiled topic regex of an option; ValueError naming the option and the pattern if it is bad."""
+    if not pattern:
+        return None
+    try:
+        return re.compile(pattern)
+    except re.error as exc:
+        raise ValueError(f"{option}: bad pattern {pattern!r}: {exc}") from exc
+
+
 class Replayer:
     """Plays messages in log-time order at `rate` (0 = as fast as possible), optionally looping."""
 
@@ -106,7 +116,7 @@ class Replayer:
                  start: str | None = None, end: str | None = None, topics: str | None = None,
                  exclude: str | None = None, loop: bool = False, clock: ReplayClock | None = None,
                  publish_clock: bool = True) -> None:
-        if rate < 0:
+        if not rate >= 0:
             raise ValueError(f"--rate must be >= 0, got {rate}")
         self.tf = tf
         self.publish = publish
@@ -114,8 +124,8 @@ class Replayer:
         self.loop = loop
         self.clock = clock or WallClock()
         self.publish_clock = publish_clock
-        self.include = re.compile(topics) if topics else None
-        self.exclude = re.compile(exclude) if exclude else None
+        self.include = _topic_pattern("--topics", topics)
+        self.exclude = _topic_pattern("--exclude", exclude)
         self.first_ns = tf.first_log_time()
         self.start_ns = parse_time(start, self.first_ns)
         self.end_ns = parse_time(end, self.first_ns)

@@ -11,7 +11,7 @@ from typing import Any
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fsw import deployment as deployment_mod
-from fsw.cli import EXIT_OK, _parse_set, resolve_deployment
+from fsw.cli import EXIT_OK, UsageError, _parse_set, check_at_least, check_duration, resolve_deployment
 from fsw.runtime import System, write_summary
 
 
@@ -21,7 +21,19 @@ def _scenario_setup(name: str, seed: int | None) -> Any:
     return module.prepare_run(name, seed)
 
 
+def check_set_targets(dep: deployment_mod.Deployment, overrides: dict[str, dict[str, Any]]) -> None:
+    """Every `--set` names a component of the deployment (a misspelt one would otherwise change nothing)."""
+    known = [p.entry.name for p in dep.plans]
+    for comp, values in overrides.items():
+        if comp not in known:
+            params = ", ".join(f"{comp}.{name}" for name in values)
+            raise UsageError(f"--set {params}: no component {comp!r} in deployment {dep.spec.name!r} "
+                             f"(components: {', '.join(known) or 'none'})")
+
+
 def run(args: argparse.Namespace) -> int:
+    check_at_least("--seed", args.seed, 0)
+    check_duration("--duration", args.duration)
     overrides = _parse_set(args.set)
     if args.deployment and not args.scenario:
         dep = deployment_mod.load(resolve_deployment(args.deployment), overrides=overrides)
@@ -38,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         label = prepared.name
         seed = prepared.seed
         duration = args.duration if args.duration is not None else prepared.time_limit_s
+    check_set_targets(dep, overrides)
     out = Path(args.out) if args.out else Path("runs") / f"{label}-{seed}"
     system = System(dep, seed=seed, out_dir=out, realtime=args.realtime, label=label)
     live = None

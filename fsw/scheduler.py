@@ -76,8 +76,10 @@ class RestartPolicy:
     def __post_init__(self) -> None:
         if self.mode not in ("never", "on_failure"):
             raise ValueError(f"restart mode must be 'never' or 'on_failure', got {self.mode!r}")
-        if self.max_restarts < 0 or self.delay_s < 0:
-            raise ValueError("restart limit and delay must be >= 0")
+        if self.max_restarts < 0:
+            raise ValueError(f"restart limit (max_restarts) must be >= 0, got {self.max_restarts}")
+        if not self.delay_s >= 0:
+            raise ValueError(f"restart delay (delay_s) must be >= 0, got {self.delay_s}")
 
 
 @dataclass(frozen=True)

@@ -174,13 +174,16 @@ class TerrainConfig:
             if not 0 <= value <= 1:
                 raise ValueError(f"TerrainConfig.{name} must be in [0, 1], got {value}")
         if self.sand_fraction + self.bedrock_fraction > 1:
-            raise ValueError("TerrainConfig.sand_fraction + bedrock_fraction must be <= 1")
+            raise ValueError(f"TerrainConfig.sand_fraction + bedrock_fraction must be <= 1, got "
+                             f"{self.sand_fraction} + {self.bedrock_fraction}")
         if self.rock_abundance_k > 0.5:
             raise ValueError(f"TerrainConfig.rock_abundance_k must be <= 0.5, got {self.rock_abundance_k}")
         if self.rock_max_diameter_m <= self.rock_min_diameter_m:
-            raise ValueError("TerrainConfig.rock_max_diameter_m must exceed rock_min_diameter_m")
+            raise ValueError(f"TerrainConfig.rock_max_diameter_m must exceed rock_min_diameter_m, got "
+                             f"{self.rock_max_diameter_m} <= {self.rock_min_diameter_m}")
         if self.resolution_m > min(self.size_x_m, self.size_y_m) / 4:
-            raise ValueError("TerrainConfig.resolution_m is too coarse for the terrain size")
+            raise ValueError(f"TerrainConfig.resolution_m is too coarse for the terrain size: got "
+                             f"{self.resolution_m} m, at most a quarter of {min(self.size_x_m, self.size_y_m)} m")
         cells = (self.size_x_m / self.resolution_m + 1) * (self.size_y_m / self.resolution_m + 1)
         if cells > 40e6:
             raise ValueError(f"TerrainConfig gives {cells:.3g} grid vertices; the limit is 4e7")

@@ -484,8 +484,11 @@ class Localiser(Component):
         if R.size != 9 or t.size != 3 or cov.size != 36:
             raise ValueError(f"R needs 9, t 3 and cov 36 values, got {R.size}, {t.size}, {cov.size}")
         R, cov = R.reshape(3, 3), cov.reshape(6, 6)
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and np.all(np.isfinite(cov))):
-            raise ValueError("R, t and cov must be finite")
+        for name, values in (("R", R), ("t", t), ("cov", cov)):
+            bad = np.argwhere(~np.isfinite(values))
+            if bad.size:
+                index = ", ".join(str(int(i)) for i in bad[0])
+                raise ValueError(f"{name}[{index}] must be finite, got {values[tuple(bad[0])]}")
         if motion.prev_stamp_ns >= stamp_of(motion):
             raise ValueError(f"prev_stamp_ns {motion.prev_stamp_ns} is not before the frame {stamp_of(motion)}")
         if motion.camera == self.p.right_camera:

@@ -111,11 +111,13 @@ class TargetTrackingParams(Params, frozen=True, kw_only=True, forbid_unknown_fie
 
     def __post_init__(self) -> None:
         tracker_params(self)
-        numbers = [*(self.target_xy or ()), *self.camera_position_body]
-        if self.target_ground_z_m is not None:
-            numbers.append(self.target_ground_z_m)
-        if not all(math.isfinite(v) for v in numbers):
-            raise ValueError("target_xy, target_ground_z_m and camera_position_body must be finite")
+        checked: dict[str, tuple[float, ...] | float | None] = {
+            "target_xy": self.target_xy, "target_ground_z_m": self.target_ground_z_m,
+            "camera_position_body": self.camera_position_body}
+        for name, value in checked.items():
+            numbers = (value,) if isinstance(value, float | int) else value or ()
+            if not all(math.isfinite(v) for v in numbers):
+                raise ValueError(f"{name}: must be finite, got {value!r}")
 
 
 def tracker_params(params: TargetTrackingParams) -> TrackerParams:

@@ -55,3 +55,17 @@ def test_campaign_local_and_dask_agree(tmp_path):
 def test_unknown_fault_kind_is_refused(capsys):
     assert main(["campaign", "--scenario", "flat", "--faults", "nosuch", "--out", "/tmp/x"]) == 2
     assert "unknown fault kinds nosuch" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("options", "expected"), [
+    (["--workers", "0"], "--workers: must be >= 1, got 0"),
+    (["--seeds", "0"], "--seeds: must be >= 1, got 0"),
+    (["--nominal", "-1"], "--nominal: must be >= 0, got -1"),
+    (["--duration", "-5"], "--duration: must be a finite number > 0, got -5.0"),
+    (["--duration", "nan"], "--duration: must be a finite number > 0, got nan"),
+])
+def test_bad_numeric_options_are_refused_before_the_output_folder_is_made(tmp_path, capsys, options, expected):
+    out = tmp_path / "campaign"
+    assert main(["campaign", "--scenario", "flat", "--out", str(out), *options]) == 2
+    assert expected in capsys.readouterr().err
+    assert not out.exists()

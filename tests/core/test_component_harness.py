@@ -6,7 +6,7 @@ import pytest
 
 from fsw.examples import Counter, Integrator, Sample, ThresholdMonitor
 from fsw.msgs.core import Severity
-from fsw.params import ParameterError
+from fsw.params import ParameterError, Params, load_params
 from fsw.testing import ComponentHarness
 
 
@@ -90,6 +90,28 @@ def test_bad_parameter_refused_naming_component_parameter_and_range():
     assert "'odo'" in text and "'increment'" in text and "<= 100.0" in text and ">= -100.0" in text
     with pytest.raises(ParameterError, match="unknown parameter"):
         ComponentHarness(Counter, params={"gain": 1.0})
+
+
+class _CheckedParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Parameters whose own check (`__post_init__`) names the field, as component parameter sets do."""
+
+    span: tuple[float, float] = (0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if self.span[0] > self.span[1]:
+            raise ValueError(f"span: must be ordered, got {self.span!r}")
+        if self.span[1] > 100.0:
+            raise ValueError("the span is too long")
+
+
+def test_parameter_check_errors_name_the_component_and_field_without_bogus_parts():
+    with pytest.raises(ParameterError) as err:
+        load_params("gauge", _CheckedParams, {"span": [2.0, 1.0]})
+    assert str(err.value) == "component 'gauge': parameter 'span': must be ordered, got (2.0, 1.0)"
+    assert err.value.parameter == "span"
+    with pytest.raises(ParameterError) as err:
+        load_params("gauge", _CheckedParams, {"span": [0.0, 500.0]})
+    assert str(err.value) == "component 'gauge': parameter 'params': the span is too long"
 
 
 def test_seeded_rng_is_reproducible_and_seed_dependent():

@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from fsw.deployment import DeploymentError, load, loads, read_table
+from fsw.deployment import RECORDER_COMPRESSIONS, DeploymentError, load, loads, read_table
 
 HEAD = """
 name = "t"
@@ -60,6 +60,38 @@ def test_bad_deployments_are_refused_with_file_and_entry(text, expected):
         loads(text, source="bad.toml")
     assert str(err.value).startswith("bad.toml:")
     assert expected in str(err.value)
+
+
+@pytest.mark.parametrize(("settings", "expected"), [
+    ("seed = -1", "bad.toml: seed: expected `int` >= 0, got -1"),
+    ("duration_s = -5.0", "bad.toml: duration_s: expected `float` > 0.0, got -5.0"),
+    ("duration_s = inf", "bad.toml: duration_s: must be a finite number > 0, got inf"),
+    ("[scheduler]\nhealth_period_s = 0.0", "bad.toml: scheduler.health_period_s: expected `float` > 0.0, got 0.0"),
+    ("[recorder]\nchunk_size = -1", "bad.toml: recorder.chunk_size: expected `int` >= 1, got -1"),
+    ("[recorder]\nflush_interval_s = 0.0", "bad.toml: recorder.flush_interval_s: expected `float` > 0.0, got 0.0"),
+    ('[recorder]\ncompression = "bogus"',
+     "bad.toml: recorder.compression: must be one of lz4, zstd, none, got 'bogus'"),
+    ('[bus]\nbackend = "bogus"', "bad.toml: bus.backend: unknown bus backend 'bogus' (known: inprocess, zenoh)"),
+    ('[recorder]\nexclude = ["/ok", "["]', "bad.toml: recorder.exclude[1]: bad pattern '[': unterminated"),
+    ("[recorder]\nexclude = [3]", "bad.toml: recorder.exclude[0]: expected `str`, got `int` (3)"),
+])
+def test_bad_run_settings_are_refused_before_running_naming_the_key_and_value(settings, expected):
+    with pytest.raises(DeploymentError) as err:
+        text = GOOD + "\n" + settings if settings.startswith("[") else settings + "\n" + GOOD
+        loads(text, source="bad.toml")
+    assert str(err.value).startswith(expected)
+
+
+def test_the_compressions_checked_are_the_ones_the_recorder_writes():
+    from fsw import recorder
+
+    assert set(RECORDER_COMPRESSIONS) == set(recorder._COMPRESSION)
+
+
+def test_an_unknown_component_plan_is_a_deployment_error_listing_the_known_ones():
+    with pytest.raises(DeploymentError, match=re.escape("good.toml: no component 'ghost' (components: counter, "
+                                                        "monitor)")):
+        loads(GOOD, source="good.toml").plan("ghost")
 
 
 # -- extends -------------------------------------------------------------------------------------------

@@ -171,3 +171,10 @@ def test_realtime_priority_checks_its_argument():
 def test_cli_rt_priority_out_of_range_is_a_usage_error(toy_mcap, capsys):
     assert main(["replay", str(toy_mcap), "--rate", "50", "--rt-priority", "1000", "--no-progress"]) == 2
     assert "--rt-priority must be in" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", ["--topics", "--exclude"])
+def test_cli_bad_topic_pattern_is_bad_input_naming_the_option(toy_mcap, capsys, option):
+    assert main(["replay", str(toy_mcap), "--rate", "0", option, "[", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"{option}: bad pattern '[': unterminated character set" in err and "Traceback" not in err

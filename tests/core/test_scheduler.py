@@ -117,3 +117,16 @@ def test_sim_clock_run_is_deterministic():
         return list(Recorder.log)
 
     assert run() == run()
+
+
+@pytest.mark.parametrize(
+    ("mode", "limit", "delay", "expected"),
+    [("sometimes", 1, 1.0, "'never' or 'on_failure', got 'sometimes'"),
+     ("on_failure", -2, 1.0, "max_restarts) must be >= 0, got -2"),
+     ("on_failure", 1, -0.5, "delay_s) must be >= 0, got -0.5"),
+     ("on_failure", 1, float("nan"), "delay_s) must be >= 0, got nan")],
+)
+def test_bad_restart_policy_is_refused_with_its_value(mode: str, limit: int, delay: float, expected: str) -> None:
+    with pytest.raises(ValueError) as err:
+        RestartPolicy(mode, limit, delay)
+    assert expected in str(err.value)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -215,6 +216,17 @@ def test_invalid_config_is_rejected(field: str, value: float) -> None:
     if field == "sand_fraction":
         overrides["bedrock_fraction"] = 0.5
     with pytest.raises(ValueError, match=field):
+        TerrainConfig(**overrides)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [({"sand_fraction": 0.7, "bedrock_fraction": 0.5}, "got 0.7 + 0.5"),
+     ({"rock_min_diameter_m": 0.5, "rock_max_diameter_m": 0.3}, "got 0.3 <= 0.5"),
+     ({"size_x_m": 4.0, "size_y_m": 8.0, "resolution_m": 2.0}, "got 2.0 m, at most a quarter of 4.0 m")],
+)
+def test_invalid_config_messages_give_the_values(overrides: dict[str, float], expected: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(expected)):
         TerrainConfig(**overrides)  # type: ignore[arg-type]
 
 

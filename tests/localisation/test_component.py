@@ -412,6 +412,18 @@ def test_vo_from_an_unknown_camera_is_refused_with_an_event():
     assert "hazcam_left" in event.message
 
 
+def test_non_finite_vo_is_refused_naming_the_entry_and_its_value():
+    drive = simulate_drive(drive_config(distance_m=0.3), np.random.default_rng(2))
+    h = ComponentHarness(Localiser, params=localiser_params(drive), rate_hz=RATE_HZ, name="loc")
+
+    def broken(index: int, motion: VisualMotion) -> VisualMotion:
+        return msgspec.structs.replace(motion, t=(motion.t[0], math.nan, motion.t[2])) if index == 5 else motion
+
+    Replay(drive, vo_edit=broken).run(h)
+    (event,) = h.events("vo_bad_input")
+    assert "t[1] must be finite, got nan" in event.message
+
+
 def test_filter_overrides_reach_the_filter_and_bad_ones_are_refused():
     overrides = {"vo_gate_probability": 0.99, "scale_reset_after_wheel_rejections": 7}
     params = {"ekf": overrides, "align_samples": 1, "imu_timeout_s": 0.0}

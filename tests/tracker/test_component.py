@@ -259,8 +259,10 @@ def test_bad_params_are_refused() -> None:
         load_params("tracker", TargetTrackingParams, {"tracker": {"no_such_setting": 1}})
     with pytest.raises(ParameterError, match="target_diameter_m"):
         load_params("tracker", TargetTrackingParams, {"target_diameter_m": -1.0})
-    with pytest.raises(ParameterError, match="finite"):
+    with pytest.raises(ParameterError, match=r"parameter 'target_xy': must be finite, got \(nan, 0\.0\)$"):
         load_params("tracker", TargetTrackingParams, {"target_xy": [float("nan"), 0.0]})
+    with pytest.raises(ParameterError, match=r"parameter 'target_ground_z_m': must be finite, got inf$"):
+        load_params("tracker", TargetTrackingParams, {"target_ground_z_m": float("inf")})
     params = load_params("tracker", TargetTrackingParams, {"tracker": {"max_occluded_frames": 4.0}})
     assert params.tracker["max_occluded_frames"] == 4.0
 
