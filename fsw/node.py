@@ -37,7 +37,7 @@ import msgspec
 from bus.can.gateway import CanGateway, CanGatewayParams
 from bus.zenoh_bus import ZenohBus
 from fsw import deployment as deployment_mod
-from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError, resolve_deployment
+from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError, check_at_least, check_duration, resolve_deployment
 from fsw.deployment import Deployment
 from fsw.lockstep import GO_TOPIC, STOP_TICK, CanLedger, LockstepClock, LockstepTimeout
 from fsw.msgs.core import ClockTick
@@ -220,6 +220,8 @@ def wait_for_peers(name: str, watch: PeerWatch, timeout_s: float = 30.0) -> bool
 
 
 def main(args: argparse.Namespace) -> int:
+    check_at_least("--seed", args.seed, 0)
+    check_duration("--duration", args.duration)
     if args.all:
         return launch_all(args)
     dep, label, seed, duration = load_for_node(args)

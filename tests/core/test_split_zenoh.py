@@ -154,3 +154,13 @@ def test_fsw_node_needs_a_part_or_all(tmp_path, capsys):
         main(["node", "--deployment", str(dep)])
     assert main(["node", "--deployment", str(dep), "--all"]) == 2
     assert "--out DIR is required" in capsys.readouterr().err
+
+
+def test_fsw_node_refuses_bad_seed_and_duration_before_launching(tmp_path, capsys):
+    dep = split_deployment(tmp_path, 1.0)
+    out = tmp_path / "never"
+    assert main(["node", "--deployment", str(dep), "--all", "--seed", "-1", "--out", str(out)]) == 2
+    assert "--seed: must be >= 0, got -1" in capsys.readouterr().err
+    assert main(["node", "--deployment", str(dep), "--part", "hw", "--duration", "nan"]) == 2
+    assert "--duration: must be a finite number > 0, got nan" in capsys.readouterr().err
+    assert not out.exists()
