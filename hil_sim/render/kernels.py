@@ -7,15 +7,27 @@ Ray casting (after Tevs et al., "Maximum mipmaps for fast, accurate, and scalabl
 rendering", 2008): the ray is first clipped to the terrain's bounding box (x, y extent, z up to the
 highest vertex), so sky rays and rays leaving the terrain end at once. It then walks a quadtree of
 cell maxima: a node the ray segment passes entirely above is skipped in one step, otherwise the walk
-descends; after leaving a node it climbs to the largest ancestor it has not yet tested. In a level-0
-cell the ray is intersected with the cell's bilinear patch exactly: along the ray the patch height is
-quadratic in t, so the hit is the smallest root of a quadratic within the cell — no stepping error.
+descends; after leaving a node it climbs one level if it also left the node's parent (Tevs' policy:
+climbing straight to the largest untested ancestor costs more descents than it saves, as rays start
+near the surface). In a level-0 cell the ray is intersected with the cell's bilinear patch exactly:
+along the ray the patch height is quadratic in t, so the hit is the smallest root of a quadratic
+within the cell — no stepping error.
 
 Coherence: before single rays, each 16x16 pixel tile walks the same quadtree as one cone (against a
-3x3-dilated max mipmap, which bounds every ray of the cone), then its halves and quarters down to
-4x4, each starting where its parent stopped; single rays start from their 4x4 cone's result (cones
-down to 2x2 cost more than the steps they save the rays). All of
-this only skips space that provably holds no hit, so depth stays exact.
+3x3-dilated max mipmap), then its halves and quarters down to 4x4, each starting where its parent
+stopped; single rays start from their 4x4 cone's result (cones down to 2x2 cost more than the steps
+they save the rays). A cone is bounded exactly from its pixel rectangle: laterally by the largest
+horizontal offset of a corner ray from the central ray (which keeps every ray in the 3x3 neighbourhood
+of the central ray's node while it is at most a node wide), vertically by the smallest vertical
+direction component of the corner rays (the lowest ray bounds all; for rays in one vertical plane
+this is the "voxel space" argument that a higher ray cannot hit before a lower one). All of this only
+skips space that provably holds no hit, so depth stays exact (the float32 depth is bit-identical to
+that of a plain trace from t = 0 on the bench and test scenes).
+
+Each 4x4 leaf is rendered in two passes, first tracing its rays, then shading them: keeping the
+shading out of the trace's hard-to-predict branches lets the CPU overlap the shading of neighbouring
+pixels. Array indices are cast to unsigned (numba then skips negative-index wraparound) and powers of
+two come from tables; both only save instructions.
 
 Shading: per sun direction, a lit-ground map (albedo x Lambert sun x cast shadow + sky ambient, per
 vertex; shadows from a line sweep towards the sun) is precomputed and mipmapped; a pixel reads it and
@@ -27,7 +39,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, uint64
 
 FloatArray = np.ndarray
 
@@ -53,6 +65,11 @@ GEO_X0, GEO_Y0, GEO_RES, GEO_ZMIN, GEO_ZMAX = 0, 1, 2, 3, 4
 
 _MAX_STEPS = 200000
 
+# Exact powers of two 2**level and 2**-level (node sizes, mip level coordinates) without a conversion,
+# a division or a libm call.
+_POW2 = 2.0 ** np.arange(64, dtype=np.float64)
+_POW2_NEG = 2.0 ** -np.arange(64, dtype=np.float64)
+
 # Sub-tiles of at most this many pixels per side are not split into smaller cones.
 _SMALLEST_CONE = 4
 
@@ -63,10 +80,14 @@ def _cell_hit(
     ogx: float, ogy: float, oz: float, dgx: float, dgy: float, dz: float, t: float, t_exit: float,
 ) -> float:
     """Smallest t in [t, t_exit] where the ray meets the bilinear patch of cell (ci, cj), or -1."""
-    h00 = float(heights[ci, cj])
-    h01 = float(heights[ci, cj + 1])
-    h10 = float(heights[ci + 1, cj])
-    h11 = float(heights[ci + 1, cj + 1])
+    i0 = uint64(ci)
+    i1 = uint64(ci + 1)
+    j0 = uint64(cj)
+    j1 = uint64(cj + 1)
+    h00 = float(heights[i0, j0])
+    h01 = float(heights[i0, j1])
+    h10 = float(heights[i1, j0])
+    h11 = float(heights[i1, j1])
     a = ogx + t * dgx - cj
     b = ogy + t * dgy - ci
     ha = h01 - h00
@@ -142,26 +163,27 @@ def trace(
     for _ in range(_MAX_STEPS):
         nj = cj >> level
         ni = ci >> level
-        size = float(1 << level)
+        lu = uint64(level)
+        size = _POW2[lu]
         tx = ((nj + step_x) * size - ogx) * inv_x
         ty = ((ni + step_y) * size - ogy) * inv_y
         t_exit = min(min(tx, ty), t1)
         z_low = min(oz + t * dz, oz + t_exit * dz)
-        if z_low <= mflat[moff[level] + ni * mw[level] + nj]:
+        if z_low <= mflat[uint64(moff[lu] + ni * mw[lu] + nj)]:
             if level > 0:
                 level -= 1
                 continue
             hit = _cell_hit(heights, ci, cj, ogx, ogy, oz, dgx, dgy, dz, t, t_exit)
             if hit >= 0.0:
                 return hit
-        # Leave the node: advance to its exit and climb to the largest ancestor not yet tested.
+        # Leave the node: advance to its exit, and climb one level if the walk also left the parent.
         # Rounding can leave the walk at (or clamped just behind) a node boundary: always make progress.
         t = t_exit if t_exit > t else t + 1e-9 * (1.0 + t)
         if t >= t1:
             return _INF
         new_cj = min(max(int(ogx + t * dgx + bias_x), 0), ncx - 1)
         new_ci = min(max(int(ogy + t * dgy + bias_y), 0), ncy - 1)
-        while level < top and (
+        if level < top and (
             (new_cj >> (level + 1)) != (cj >> (level + 1)) or (new_ci >> (level + 1)) != (ci >> (level + 1))
         ):
             level += 1
@@ -189,8 +211,10 @@ def _bilinear(flat: FloatArray, off: int, w: int, h: int, u: float, v: float, wr
         i1 = min(max(i0 + 1, 0), h - 1)
         j0 = min(max(j0, 0), w - 1)
         i0 = min(max(i0, 0), h - 1)
-    top = flat[off + i0 * w + j0] * (1.0 - fu) + flat[off + i0 * w + j1] * fu
-    bottom = flat[off + i1 * w + j0] * (1.0 - fu) + flat[off + i1 * w + j1] * fu
+    row0 = off + i0 * w
+    row1 = off + i1 * w
+    top = flat[uint64(row0 + j0)] * (1.0 - fu) + flat[uint64(row0 + j1)] * fu
+    bottom = flat[uint64(row1 + j0)] * (1.0 - fu) + flat[uint64(row1 + j1)] * fu
     return top * (1.0 - fv) + bottom * fv
 
 
@@ -204,11 +228,11 @@ def _trilinear(
     if lod <= 0.0:
         return _bilinear(flat, offs[0], ws[0], hs[0], u0, v0, wrap)
     if lod >= last:
-        scale = 1.0 / (1 << last)
+        scale = _POW2_NEG[last]
         return _bilinear(flat, offs[last], ws[last], hs[last], (u0 + 0.5) * scale - 0.5, (v0 + 0.5) * scale - 0.5, wrap)
     level = int(lod)
     blend = lod - level
-    scale = 1.0 / (1 << level)  # exactly 2**-level, without a libm call
+    scale = _POW2_NEG[level]
     fine = _bilinear(flat, offs[level], ws[level], hs[level], (u0 + 0.5) * scale - 0.5, (v0 + 0.5) * scale - 0.5, wrap)
     scale *= 0.5
     coarse = _bilinear(
@@ -245,17 +269,21 @@ def _shade_hit(
     ci = min(max(int(gy), 0), ny - 2)
     a = gx - cj
     b = gy - ci
-    h00 = heights[ci, cj]
-    h01 = heights[ci, cj + 1]
-    h10 = heights[ci + 1, cj]
-    h11 = heights[ci + 1, cj + 1]
+    i0 = uint64(ci)
+    i1 = uint64(ci + 1)
+    j0 = uint64(cj)
+    j1 = uint64(cj + 1)
+    h00 = heights[i0, j0]
+    h01 = heights[i0, j1]
+    h10 = heights[i1, j0]
+    h11 = heights[i1, j1]
     dhdx = ((h01 - h00) * (1.0 - b) + (h11 - h10) * b) / res
     dhdy = ((h10 - h00) * (1.0 - a) + (h11 - h01) * a) / res
     norms = (dhdx * dhdx + dhdy * dhdy + 1.0) * (dx * dx + dy * dy + dz * dz)
-    cos_view2 = (dz - dhdx * dx - dhdy * dy) ** 2 / norms
-    # log2 of the footprint on the surface: footprint / sqrt(cos(view angle)), cos clamped at 0.05.
+    # log2 of the footprint on the surface: footprint / sqrt(cos(view angle)), cos^2 clamped at 0.0025
+    # (one division: cos^2 = (n . d)^2 / norms).
     squared = max(footprint_m, 1e-6) ** 2
-    log_footprint = 0.25 * math.log2(squared * squared / max(cos_view2, 0.0025))
+    log_footprint = 0.25 * math.log2(squared * squared * norms / max((dz - dhdx * dx - dhdy * dy) ** 2, 0.0025 * norms))
     lit = _trilinear(rflat, roff, rw, rh, gx, gy, log_footprint - shade[SHADE_LOG2_RES], False)
     x = x0 + gx * res
     y = y0 + gy * res
@@ -302,16 +330,18 @@ def lit_ground(
 @njit(cache=True, fastmath=FRAME_FASTMATH)
 def cone_start(
     mflat: FloatArray, dilated: FloatArray, moff: np.ndarray, mw: np.ndarray, ncx: int, ncy: int, res: float,
-    zmax: float, ogx: float, ogy: float, oz: float, dgx: float, dgy: float, dz: float, spread: float,
+    zmax: float, ogx: float, ogy: float, oz: float, dgx: float, dgy: float, spread: float, dz_min: float,
     t_start: float, start_level: int,
 ) -> tuple[float, int]:
     """Walk a cone of rays (a tile of pixels) through the quadtree at once, from t_start (a parameter
-    before which no ray of the cone hits): (t, level) such that no ray within `spread * t` metres of the
-    central ray at the same parameter t hits before t.
+    before which no ray of the cone hits): (t, level) such that no ray of the cone hits before t. The
+    cone is every ray whose horizontal position at parameter t is within `spread * t` metres of the
+    central ray's and whose vertical direction component is at least `dz_min`.
 
-    Sound because, while the cone radius rho <= node size, every ray of the cone stays inside the 3x3
-    neighbourhood of the central ray's node, whose max height is `dilated`, and at most rho below the
-    central ray. Returns t = inf when the whole cone rises above the highest point (sky tile)."""
+    Sound because, while the lateral radius rho = spread * t <= node size, every ray of the cone stays
+    inside the 3x3 neighbourhood of the central ray's node, whose max height is `dilated`, and no ray is
+    lower than oz + t * dz_min. Returns t = inf when the whole cone rises above the highest point (sky
+    tile)."""
     top = moff.shape[0] - 1
     px = ogx + t_start * dgx
     py = ogy + t_start * dgy
@@ -331,11 +361,12 @@ def cone_start(
     cj = min(max(int(px + bias_x), 0), ncx - 1)
     ci = min(max(int(py + bias_y), 0), ncy - 1)
     for _ in range(_MAX_STEPS):
-        if dz >= spread and oz + t * (dz - spread) > zmax:
+        if dz_min >= 0.0 and oz + t * dz_min > zmax:
             return _INF, top
         nj = cj >> level
         ni = ci >> level
-        size = float(1 << level)
+        lu = uint64(level)
+        size = _POW2[lu]
         tx = ((nj + step_x) * size - ogx) * inv_x
         ty = ((ni + step_y) * size - ogy) * inv_y
         t_exit = min(min(tx, ty), t_grid)
@@ -345,8 +376,8 @@ def cone_start(
                 return t, level
             level += 1
             continue
-        z_low = min(oz + t * dz, oz + t_exit * dz) - rho
-        if z_low <= dilated[moff[level] + ni * mw[level] + nj]:
+        z_low = min(oz + t * dz_min, oz + t_exit * dz_min)
+        if z_low <= dilated[uint64(moff[lu] + ni * mw[lu] + nj)]:
             if level > 0 and 0.5 * size * res >= rho:
                 level -= 1
                 continue
@@ -371,17 +402,25 @@ def _tile_cone(
     mflat: FloatArray, dilated: FloatArray, moff: np.ndarray, mw: np.ndarray, ncx: int, ncy: int, res: float,
     zmax: float, ogx: float, ogy: float, oz: float, t_start: float, start_level: int,
 ) -> tuple[float, int]:
-    """Cone walk for the pixels [u_lo, u_hi) x [v_lo, v_hi): central ray through the tile centre,
-    spread = distance (normalised image plane) from the centre to the farthest pixel centre."""
+    """Cone walk for the pixels [u_lo, u_hi) x [v_lo, v_hi): central ray through the tile centre. The
+    ray offsets from it are linear in the pixel position, so their extremes are at the corner pixels:
+    spread = the largest horizontal offset of a corner ray, dz_min = the smallest vertical component
+    (both widened by a relative 1e-9 and an absolute 1e-12 against rounding)."""
     xc = (0.5 * (u_lo + u_hi - 1) - cx) / fx
     yc = (0.5 * (v_lo + v_hi - 1) - cy) / fy
     half_u = 0.5 * (u_hi - 1 - u_lo) / fx
     half_v = 0.5 * (v_hi - 1 - v_lo) / fy
-    spread = math.sqrt(half_u * half_u + half_v * half_v) * (1.0 + 1e-9) + 1e-12
+    ax = half_u * r[0]
+    ay = half_u * r[3]
+    bx = half_v * r[1]
+    by = half_v * r[4]
+    spread2 = max((ax + bx) ** 2 + (ay + by) ** 2, (ax - bx) ** 2 + (ay - by) ** 2)
+    spread = math.sqrt(spread2) * (1.0 + 1e-9) + 1e-12
+    dz_min = r[6] * xc + r[7] * yc + r[8] - (half_u * abs(r[6]) + half_v * abs(r[7])) * (1.0 + 1e-9) - 1e-12
     return cone_start(
         mflat, dilated, moff, mw, ncx, ncy, res, zmax, ogx, ogy, oz,
-        (r[0] * xc + r[1] * yc + r[2]) / res, (r[3] * xc + r[4] * yc + r[5]) / res, r[6] * xc + r[7] * yc + r[8],
-        spread, t_start, start_level,
+        (r[0] * xc + r[1] * yc + r[2]) / res, (r[3] * xc + r[4] * yc + r[5]) / res, spread, dz_min,
+        t_start, start_level,
     )
 
 
@@ -401,10 +440,11 @@ def _render_tile(
     u_lo: int, u_hi: int, v_lo: int, v_hi: int, heights: FloatArray, geo: FloatArray, mflat: FloatArray,
     dilated: FloatArray, moff: np.ndarray, mw: np.ndarray, rflat: FloatArray, roff: np.ndarray, rw: np.ndarray,
     rh: np.ndarray, dflat: FloatArray, doff: np.ndarray, dw: np.ndarray, dh: np.ndarray,
-    shade: FloatArray, ogx: float, ogy: float, oz: float, ncx: int, ncy: int,
+    shade: FloatArray, ogx: float, ogy: float, oz: float, ncx: int, ncy: int, stack: FloatArray, hits: FloatArray,
 ) -> None:
     """Render one tile: cone walks on successively halved sub-tiles (each starting where its parent
-    stopped), then every pixel traced from its smallest cone's result and shaded."""
+    stopped), then every pixel traced from its smallest cone's result, then shaded (two passes per
+    sub-tile, see the module docstring). `stack` (64 x 6) and `hits` (tile x tile) are scratch space."""
     res = geo[GEO_RES]
     inv_res = 1.0 / res
     inv_fx = 1.0 / fx
@@ -413,7 +453,6 @@ def _render_tile(
     t_tile, l_tile = _tile_cone(r, fx, fy, cx, cy, u_lo, u_hi, v_lo, v_hi, mflat, dilated, moff, mw, ncx, ncy,
                                 res, zmax, ogx, ogy, oz, 0.0, top)
     # Stack of sub-tiles to refine: (u_lo, u_hi, v_lo, v_hi, t, level); depth-first over halvings.
-    stack = np.empty((64, 6))
     _push(stack, 0, u_lo, u_hi, v_lo, v_hi, t_tile, l_tile)
     count = 1
     while count > 0:
@@ -436,6 +475,22 @@ def _render_tile(
                     _push(stack, count, qu, qu_hi, qv, qv_hi, t_q, l_q)
                     count += 1
             continue
+        # Pass 1: trace. A ray starts one level above its cone's level: without the cone's margins it
+        # often passes above that larger node at once.
+        k = 0
+        for v in range(sv_lo, sv_hi):
+            yn = (v - cy) / fy
+            for u in range(su_lo, su_hi):
+                t = _INF
+                if t_sub < _INF:
+                    xn = (u - cx) / fx
+                    t = trace(heights, mflat, moff, mw, geo[GEO_ZMIN], zmax, ogx, ogy, oz,
+                              (r[0] * xn + r[1] * yn + r[2]) * inv_res, (r[3] * xn + r[4] * yn + r[5]) * inv_res,
+                              r[6] * xn + r[7] * yn + r[8], t_sub, l_sub + 1)
+                hits[k] = t
+                k += 1
+        # Pass 2: shade.
+        k = 0
         for v in range(sv_lo, sv_hi):
             yn = (v - cy) / fy
             for u in range(su_lo, su_hi):
@@ -443,10 +498,8 @@ def _render_tile(
                 dx = r[0] * xn + r[1] * yn + r[2]
                 dy = r[3] * xn + r[4] * yn + r[5]
                 dz = r[6] * xn + r[7] * yn + r[8]
-                t = _INF
-                if t_sub < _INF:
-                    t = trace(heights, mflat, moff, mw, geo[GEO_ZMIN], zmax, ogx, ogy, oz, dx * inv_res, dy * inv_res,
-                              dz, t_sub, l_sub)
+                t = hits[k]
+                k += 1
                 if t == _INF:
                     radiance[cam, v, u] = _sky(dx, dy, dz, shade)
                     depth[cam, v, u] = _INF
@@ -467,8 +520,9 @@ def render_kernel(
 ) -> None:
     """Render n cameras at once. cameras[c] = (R_world_from_cam row-major (9), position (3));
     intrinsics = (fx, fy, cx, cy); radiance and depth are (n, H, W) float32 outputs. Work is split in
-    tile rows (`tile_order` lists (camera, tile row) jobs, interleaved so threads share the load); each
-    tile of `tile` x `tile` pixels is rendered by `_render_tile`."""
+    tiles of `tile` x `tile` pixels, each rendered by `_render_tile`: `tile_order` lists the tile ids
+    (camera, tile row, tile column in row-major order), ordered so that numba's equal static split of
+    the list gives every thread every other tile of each row (neighbouring tiles cost about the same)."""
     height, width = radiance.shape[1], radiance.shape[2]
     fx = intrinsics[0]
     fy = intrinsics[1]
@@ -480,20 +534,18 @@ def render_kernel(
     ncx = heights.shape[1] - 1
     ncy = heights.shape[0] - 1
     tiles_y = (height + tile - 1) // tile
+    tiles_x = (width + tile - 1) // tile
     for job in prange(tile_order.shape[0]):
-        cam = tile_order[job] // tiles_y
-        v_lo = (tile_order[job] - cam * tiles_y) * tile
-        v_hi = min(v_lo + tile, height)
+        row = tile_order[job] // tiles_x
+        u_lo = (tile_order[job] - row * tiles_x) * tile
+        cam = row // tiles_y
+        v_lo = (row - cam * tiles_y) * tile
         r = cameras[cam]
-        ogx = (r[9] - x0) / res
-        ogy = (r[10] - y0) / res
-        oz = r[11]
-        for u_lo in range(0, width, tile):
-            _render_tile(
-                radiance, depth, cam, r, fx, fy, cx, cy, u_lo, min(u_lo + tile, width), v_lo, v_hi,
-                heights, geo, mflat, dilated, moff, mw, rflat, roff, rw, rh, dflat, doff, dw, dh, shade,
-                ogx, ogy, oz, ncx, ncy,
-            )
+        _render_tile(
+            radiance, depth, cam, r, fx, fy, cx, cy, u_lo, min(u_lo + tile, width), v_lo, min(v_lo + tile, height),
+            heights, geo, mflat, dilated, moff, mw, rflat, roff, rw, rh, dflat, doff, dw, dh, shade,
+            (r[9] - x0) / res, (r[10] - y0) / res, r[11], ncx, ncy, np.empty((64, 6)), np.empty(tile * tile),
+        )
 
 
 @njit(cache=True, fastmath=False, parallel=True)

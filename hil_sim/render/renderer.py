@@ -82,7 +82,7 @@ class _Scene:
         return found
 
 
-# Pixels per side of the tiles whose rays are first walked together as cones (then halved down to 2x2).
+# Pixels per side of the tiles whose rays are first walked together as cones (then halved down to 4x4).
 _TILE = 16
 
 _SCENES: weakref.WeakKeyDictionary[Terrain, _Scene] = weakref.WeakKeyDictionary()
@@ -143,10 +143,12 @@ def _checked_sun(sun_direction: FloatArray) -> FloatArray:
     return sun / np.linalg.norm(sun)
 
 
-def _interleaved_jobs(n_cams: int, height: int) -> np.ndarray:
-    """(camera, tile row) job ids ordered so that numba's equal static split gives every thread rows
-    from the whole image (sky rows are cheap, ground rows are not)."""
-    jobs = n_cams * ((height + _TILE - 1) // _TILE)
+def _interleaved_jobs(n_cams: int, height: int, width: int) -> np.ndarray:
+    """Tile ids (camera, tile row, tile column; row-major) ordered so that numba's equal static split
+    of the list gives thread k the tiles k, k + threads, ...: every thread gets tiles from every row
+    of every image (sky rows are cheap, rows near the horizon are dear), so the threads finish
+    together."""
+    jobs = n_cams * ((height + _TILE - 1) // _TILE) * ((width + _TILE - 1) // _TILE)
     threads = max(1, numba.get_num_threads())
     return np.concatenate([np.arange(k, jobs, threads) for k in range(threads)]).astype(np.int64)
 
@@ -172,8 +174,9 @@ def render_radiance(
     radiance = np.empty(shape, dtype=np.float32)
     depth = np.empty(shape, dtype=np.float32)
     m, lit, d = scene.max_mip, scene.lit_ground(shade), scene.detail_mip
+    jobs = _interleaved_jobs(len(poses), intrinsics.height, intrinsics.width)
     kernels.render_kernel(
-        radiance, depth, cameras, camera_intrinsics, _interleaved_jobs(len(poses), intrinsics.height), _TILE,
+        radiance, depth, cameras, camera_intrinsics, jobs, _TILE,
         scene.heights, scene.geo, m.flat, scene.dilated_max, m.offsets, m.widths,
         lit.flat, lit.offsets, lit.widths, lit.heights,
         d.flat, d.offsets, d.widths, d.heights,

@@ -22,12 +22,14 @@ from hil_sim.camera import (
 )
 from hil_sim.render import (
     SensorNoise,
+    kernels,
     render_rig,
     render_stereo,
     render_view,
     sun_direction,
     warmup,
 )
+from hil_sim.render.renderer import _scene_for
 from hil_sim.terrain import Hill, Terrain, TerrainConfig
 
 SUN = sun_direction(azimuth_deg=200.0, elevation_deg=40.0)
@@ -401,3 +403,86 @@ def test_terrain_edits_reach_the_renderer() -> None:
     terrain.clear_area(4.0, 0.0, 0.1)
     third = render_view(terrain, intr, pose.R_world_from_cam, pose.position, SUN).depth
     assert np.array_equal(first, third)
+
+
+# -- fast paths (cones, two-pass tiles) against the plain per-ray trace -----------------------------------
+
+
+@pytest.fixture(scope="module")
+def hilly() -> Terrain:
+    return Terrain(TerrainConfig(
+        seed=5, size_x_m=40.0, size_y_m=40.0, rock_abundance_k=0.1, detail_size_px=64,
+        hills=(Hill(4.0, 3.0, 9.0, 28.0), Hill(-9.0, -6.0, 5.0, 35.0)),
+    ))
+
+
+def random_poses(terrain: Terrain, rng: np.random.Generator, count: int) -> list[CameraPose]:
+    """Cameras at random places (many on the hills' flanks), 0.3-3 m above the ground, any heading,
+    pitched from 10 deg up to 60 deg down and rolled up to +-35 deg."""
+    poses = []
+    for _ in range(count):
+        x, y = rng.uniform(-14.0, 14.0, size=2)
+        R_wb = rotation_world_from_body(rng.uniform(-math.pi, math.pi), rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6))
+        R_wc = R_wb @ rotation_body_from_camera(math.radians(rng.uniform(-10.0, 60.0)))
+        poses.append(CameraPose(R_wc, np.array([x, y, terrain.height_at(x, y) + rng.uniform(0.3, 3.0)])))
+    return poses
+
+
+def plain_trace_depth(terrain: Terrain, intr: CameraIntrinsics, pose: CameraPose) -> np.ndarray:
+    """Float64 depth per pixel from the per-ray trace alone: from t = 0 at the quadtree's top level."""
+    scene = _scene_for(terrain)
+    m, geo = scene.max_mip, scene.geo
+    res = float(geo[kernels.GEO_RES])
+    origin = ((pose.position[0] - geo[kernels.GEO_X0]) / res, (pose.position[1] - geo[kernels.GEO_Y0]) / res)
+    rays = pixel_rays_world(intr, pose)
+    depth = np.empty((intr.height, intr.width))
+    for v in range(intr.height):
+        for u in range(intr.width):
+            dx, dy, dz = rays[v, u]
+            depth[v, u] = kernels.trace(
+                scene.heights, m.flat, m.offsets, m.widths, geo[kernels.GEO_ZMIN], geo[kernels.GEO_ZMAX],
+                origin[0], origin[1], float(pose.position[2]), dx / res, dy / res, dz, 0.0, m.levels - 1,
+            )
+    return depth
+
+
+def test_rendered_depth_equals_the_plain_trace_on_random_poses(hilly: Terrain) -> None:
+    intr = CameraIntrinsics.from_fov(72, 56, 75.0)
+    rng = np.random.default_rng(31)
+    ground = 0
+    for pose in random_poses(hilly, rng, 10):
+        rendered = render_view(hilly, intr, pose.R_world_from_cam, pose.position, SUN).depth
+        expected = plain_trace_depth(hilly, intr, pose)
+        assert np.array_equal(np.isinf(rendered), np.isinf(expected))
+        finite = np.isfinite(expected)
+        np.testing.assert_allclose(rendered[finite], expected[finite], rtol=1e-6)
+        ground += int(finite.sum())
+    assert ground > 0.3 * 10 * intr.width * intr.height
+
+
+def test_tile_cones_never_pass_a_hit(hilly: Terrain) -> None:
+    """The cone walk's result is a lower bound of every hit in its tile, and a useful one."""
+    intr = CameraIntrinsics.from_fov(64, 64, 70.0)
+    scene = _scene_for(hilly)
+    m, geo = scene.max_mip, scene.geo
+    res = float(geo[kernels.GEO_RES])
+    rng = np.random.default_rng(12)
+    progress = []
+    for pose in random_poses(hilly, rng, 6):
+        depth = plain_trace_depth(hilly, intr, pose)
+        camera = np.concatenate([pose.R_world_from_cam.ravel(), pose.position])
+        for _ in range(40):
+            u_lo, v_lo = (int(k) for k in rng.integers(0, 60, size=2))
+            u_hi = min(u_lo + int(rng.integers(1, 20)), intr.width)
+            v_hi = min(v_lo + int(rng.integers(1, 20)), intr.height)
+            t_cone, _ = kernels._tile_cone(
+                camera, intr.fx, intr.fy, intr.cx, intr.cy, u_lo, u_hi, v_lo, v_hi, m.flat, scene.dilated_max,
+                m.offsets, m.widths, hilly.nx - 1, hilly.ny - 1, res, geo[kernels.GEO_ZMAX],
+                (pose.position[0] - geo[kernels.GEO_X0]) / res, (pose.position[1] - geo[kernels.GEO_Y0]) / res,
+                float(pose.position[2]), 0.0, m.levels - 1,
+            )
+            nearest = float(depth[v_lo:v_hi, u_lo:u_hi].min())
+            assert t_cone <= nearest, (u_lo, u_hi, v_lo, v_hi)
+            if math.isfinite(nearest):
+                progress.append(t_cone / nearest)
+    assert len(progress) > 100 and np.median(progress) > 0.5
