@@ -24,7 +24,6 @@ import argparse
 import functools
 import json
 import math
-import re
 import statistics
 import subprocess
 import sys
@@ -66,10 +65,9 @@ def _fault_may_stop(kind: str) -> bool:
     return kind not in {"stereo_camera_failure"}
 
 
-def fdir_fault_kind(stop: dict[str, Any]) -> str:
-    """The fault kind of an FDIR stop ("hold by obstacle_stop (obstacle_in_path): ..."), "" for others."""
-    match = re.match(r"\w+ by \w+ \((\w+)\)", stop["reason"]) if stop["source"] == "fdir" else None
-    return match.group(1) if match else ""
+def is_obstacle_hold(stop: dict[str, Any]) -> bool:
+    """An FDIR obstacle hold (a mapped hazard on the commanded arc close ahead of the front)."""
+    return stop["source"] == "fdir" and stop.get("kind") == FDIR_HAZARD_KIND
 
 
 def explain_stops(summary: dict[str, Any], mcap: Path) -> tuple[str, ...]:
@@ -106,7 +104,7 @@ def explain_stops(summary: dict[str, Any], mcap: Path) -> tuple[str, ...]:
         _, x, y, yaw = poses[max(bisect_right(stamps, round(stop["t"] * 1e9)) - 1, 0)]
         ahead = [(math.cos(yaw) * (rx - x) + math.sin(yaw) * (ry - y),
                   -math.sin(yaw) * (rx - x) + math.cos(yaw) * (ry - y), r, h) for rx, ry, r, h in rocks]
-        if stop["source"] == "fdir" and fdir_fault_kind(stop) != FDIR_HAZARD_KIND:
+        if stop["source"] == "fdir" and not is_obstacle_hold(stop):
             out.append("")
             continue
         reach = HOLD_AHEAD_M if stop["source"] == "fdir" else AHEAD_M
@@ -187,7 +185,7 @@ def print_table(results: list[RunResult]) -> None:
         rows = [r for r in results if r.scenario == scenario]
         distance = sum(r.summary["distance_m"] for r in rows)
         false_stops = sum(len(r.false_stops) for r in rows)
-        holds = sum(fdir_fault_kind(stop) == FDIR_HAZARD_KIND for r in rows for stop in r.summary["stops"])
+        holds = sum(is_obstacle_hold(stop) for r in rows for stop in r.summary["stops"])
         errors = [r.summary["position_error_pct"] for r in rows if r.summary["position_error_pct"] is not None]
         print(f"{scenario:<10} {len(rows):>4} {sum(r.summary['goal_reached'] for r in rows):>5} "
               f"{sum(r.summary['collisions'] for r in rows):>10} {false_stops:>11} "
@@ -198,7 +196,7 @@ def print_table(results: list[RunResult]) -> None:
         for stop, why in zip(r.summary["stops"], r.explained, strict=True):
             if not why:
                 print(f"  false stop: {r.scenario} seed {r.seed} at {stop['t']:.1f} s: {stop['reason'][:160]}")
-            elif fdir_fault_kind(stop) == FDIR_HAZARD_KIND:
+            elif is_obstacle_hold(stop):
                 print(f"  obstacle hold: {r.scenario} seed {r.seed} at {stop['t']:.1f} s for a {why}")
         if not r.summary["goal_reached"]:
             print(f"  goal not reached: {r.scenario} seed {r.seed}: {r.summary['outcome']}, "

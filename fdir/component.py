@@ -144,7 +144,7 @@ class FdirManager(Component):
                     active=d.kind is not DecisionKind.CLEAR))
             if d.kind is DecisionKind.ESCALATE and d.response.stops_rover:
                 ctx.emit(self.stops, StopCommanded(
-                    timestamp=Time.from_ns(ctx.time_ns), source=self.name,
+                    timestamp=Time.from_ns(ctx.time_ns), source=self.name, kind=d.fault_kind,
                     reason=f"{d.response.label} by {d.actionpoint} ({d.fault_kind}): {d.cause}"))
 
     @staticmethod

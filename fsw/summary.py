@@ -49,7 +49,8 @@ class MissionProbe:
             self.modes.append({"t": msg.header.stamp_ns * 1e-9, "mode": msg.mode, "navigation": msg.navigation,
                                "cause": msg.cause})
         elif topic == STOPS and isinstance(msg, StopCommanded):
-            self.stops.append({"t": msg.header.stamp_ns * 1e-9, "reason": msg.reason, "source": msg.source})
+            self.stops.append({"t": msg.header.stamp_ns * 1e-9, "reason": msg.reason, "source": msg.source,
+                               "kind": msg.kind})
         elif topic == FAULTS and isinstance(msg, FaultStatus):
             entry = self.faults.setdefault(msg.fault_id, {"id": msg.fault_id, "kind": msg.kind,
                                                           "target": msg.target, "start_s": msg.start_s,

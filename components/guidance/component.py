@@ -681,7 +681,7 @@ class Guidance(Component):
         severity = Severity.ACTIVITY_HI if status in TERMINAL else Severity.WARNING_LO
         ctx.event(severity, status, reason)
         ctx.emit(self.stops, StopCommanded(timestamp=Time.from_ns(ctx.time_ns), reason=f"{status}: {reason}",
-                                           source=self.name))
+                                           source=self.name, kind=status))
 
     def _publish_path(self, ctx: StepContext, pose: RoverPose) -> None:
         assert self.pursuit is not None

@@ -43,11 +43,14 @@ class FaultDetection(Message, frozen=True, kw_only=True):
 
 
 class StopCommanded(Message, frozen=True, kw_only=True):
-    """Published on `/fsw/stops` whenever the flight software stops the rover, with the reason."""
+    """Published on `/fsw/stops` whenever the flight software stops the rover, with the reason (for
+    people) and its `kind` (for tools): FDIR's fault kind (`obstacle_in_path`, `excessive_tilt`, ...) or
+    guidance's stopping status (`hazard_stop`, `goal_reached`, ...)."""
 
     timestamp: Time = Time()
     reason: str
     source: str = ""
+    kind: str = ""
 
 
 class MissionStatus(Message, frozen=True, kw_only=True):

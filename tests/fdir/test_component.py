@@ -68,7 +68,7 @@ def test_tilt_stops_the_rover_in_the_same_step_as_the_breaching_sample():
     h.step()
     stops = h.outputs("stops")
     assert len(stops) == 1 and isinstance(stops[0], StopCommanded)
-    assert stops[0].header.stamp_ns == t_breach and stops[0].source == "fdir"
+    assert stops[0].header.stamp_ns == t_breach and stops[0].source == "fdir" and stops[0].kind == "excessive_tilt"
     assert "tilt_stop" in stops[0].reason and "guidance.tilt_deg=31.0" in stops[0].reason
     status: FdirResponse = h.last("response")
     assert status.header.stamp_ns == t_breach

@@ -37,6 +37,7 @@ def test_reaches_the_goal_along_the_waypoints(unicycle: Any, close_loop: Any) ->
     assert len(h.telemetry("heading_error_deg")) > 100
     stops = h.outputs("stops")
     assert len(stops) == 1 and isinstance(stops[0], StopCommanded) and "goal reached" in stops[0].reason
+    assert stops[0].kind == "goal_reached"
     assert h.last("cmd").mode == "stop"
     path: SceneUpdate = h.outputs("path")[0]
     assert len(path.entities[0].lines[0].points) == 4

@@ -74,7 +74,7 @@ def test_rockfield_reaches_its_goal_without_collision(tmp_path):
     assert summary["outcome"] == "goal_reached"
     assert summary["collisions"] == 0
     fdir = [s for s in summary["stops"] if s["source"] == "fdir"]
-    assert all("obstacle_in_path" in s["reason"] for s in fdir), fdir
+    assert all(s["kind"] == "obstacle_in_path" and "obstacle_in_path" in s["reason"] for s in fdir), fdir
     assert len(summary["stops"]) <= 3
     assert summary["position_error_pct"] < 2.0
 
