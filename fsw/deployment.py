@@ -180,13 +180,12 @@ def loads(text: bytes | str, *, source: str = "<deployment>", overrides: dict[st
     raw = text.decode() if isinstance(text, bytes) else text
     table = _parse(raw, source=source)
     if "extends" in table:
-        raw = tomli_w.dumps(_extended(table, source=source, path=path))
+        table = _extended(table, source=source, path=path)
+        raw = tomli_w.dumps(table)
     try:
-        spec = msgspec.toml.decode(raw, type=DeploymentFile)
+        spec = msgspec.convert(table, type=DeploymentFile)
     except msgspec.ValidationError as exc:
-        raise DeploymentError(f"{source}: {_entry_error(str(exc), _parse(raw, source=source))}") from exc
-    except msgspec.DecodeError as exc:
-        raise DeploymentError(f"{source}: not valid TOML: {exc}") from exc
+        raise DeploymentError(f"{source}: {_entry_error(str(exc), table)}") from exc
     dep = validate(spec, source=source, overrides=overrides)
     dep.text = raw
     return dep
@@ -315,15 +314,14 @@ def validate(spec: DeploymentFile, *, source: str,
 
 
 def _validate_settings(spec: DeploymentFile, source: str) -> None:
-    """The run-wide settings: finite times, a known bus backend and compression, patterns that compile."""
+    """The run-wide settings the file's types cannot state: finite times (TOML has inf), a known bus
+    backend and compression, exclude patterns that compile."""
     times = {"duration_s": spec.duration_s, "scheduler.base_rate_hz": spec.scheduler.base_rate_hz,
              "scheduler.health_period_s": spec.scheduler.health_period_s,
              "recorder.flush_interval_s": spec.recorder.flush_interval_s}
     for key, value in times.items():
         if not (math.isfinite(value) and value > 0):
             raise DeploymentError(f"{source}: {key}: must be a finite number > 0, got {value}")
-    if spec.seed < 0:
-        raise DeploymentError(f"{source}: seed: must be >= 0, got {spec.seed}")
     if spec.bus.backend not in BACKENDS:
         raise DeploymentError(f"{source}: bus.backend: unknown bus backend {spec.bus.backend!r} "
                               f"(known: {', '.join(sorted(BACKENDS))})")
@@ -331,8 +329,6 @@ def _validate_settings(spec: DeploymentFile, source: str) -> None:
     if recorder.compression not in RECORDER_COMPRESSIONS:
         raise DeploymentError(f"{source}: recorder.compression: must be one of {', '.join(RECORDER_COMPRESSIONS)}, "
                               f"got {recorder.compression!r}")
-    if recorder.chunk_size <= 0:
-        raise DeploymentError(f"{source}: recorder.chunk_size: must be > 0, got {recorder.chunk_size}")
     for i, pattern in enumerate(recorder.exclude):
         try:
             re.compile(pattern)
