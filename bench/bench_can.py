@@ -18,6 +18,7 @@ import can
 
 from bus.can import VehicleCanCodec, VehicleMessage
 from fsw.msgs.vehicle import ImuSample, LocomotionCommand, MotorStatus, SteeringAngles, WheelEncoders
+from fsw.provenance import banner
 
 REPEATS = 15
 OPS = 1000
@@ -145,4 +146,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_can"))
     main()

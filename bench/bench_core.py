@@ -26,6 +26,7 @@ from fsw.messages import Header, encode_json
 from fsw.msgs.foxglove import Time
 from fsw.msgs.sensors import Image
 from fsw.params import NoParams
+from fsw.provenance import banner
 from fsw.recorder import McapRecorder, _encode_image
 from fsw.scheduler import RateGroupSpec, Scheduler
 
@@ -153,6 +154,7 @@ def bench_recorder_images() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_core"))
     bench_publish()
     bench_scheduler()
     bench_recorder_small()

@@ -35,6 +35,7 @@ import numpy as np
 from components.safeguard.hazard_map import CameraMount, HazardGrid, HazardLimits, hazard_map_from_disparity
 from components.safeguard.stereo import SgbmSettings, StereoMatcher
 from components.safeguard.stereo_component import StereoHazardsParams
+from fsw.provenance import banner
 from hil_sim import scenario as scenarios
 from hil_sim.camera import hazcam_rig, navcam_rig, rotation_world_from_body
 from hil_sim.render import render_rig, sun_direction, warmup
@@ -201,4 +202,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_hazard_step"))
     main()

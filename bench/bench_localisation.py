@@ -26,6 +26,7 @@ from components.localisation.simulate import (
     run_filter,
     simulate_drive,
 )
+from fsw.provenance import banner
 
 SLIP_PATCHES = (SlipPatch(20.0, 30.0, 0.3), SlipPatch(50.0, 60.0, 0.5), SlipPatch(75.0, 82.0, 0.2))
 
@@ -139,4 +140,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_localisation"))
     main()

@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from components.optical_flow import dense_lk
 from components.optical_flow.synthetic import gray_photo
+from fsw.provenance import banner
 
 PHOTOS = ("camera", "astronaut", "coffee", "rocket", "chelsea", "gravel")
 SEED_PAPER_SECONDS_128 = 0.1
@@ -232,4 +233,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_optical_flow"))
     main()

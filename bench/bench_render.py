@@ -28,6 +28,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from fsw.provenance import banner
 from hil_sim.camera import CameraPose, StereoRig, navcam_rig, rotation_world_from_body
 from hil_sim.render import RenderResult, kernels, preview_rgb, render_rig, sun_direction, warmup
 from hil_sim.render.renderer import Lighting, _scene_for, _shade_vector, expose, render_radiance
@@ -206,4 +207,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_render"))
     main()

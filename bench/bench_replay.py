@@ -7,8 +7,9 @@
   beside a bare read of the file with the mcap library (log-time order, no decoding);
 - `fsw report` wall time (also on `--report-file`, e.g. a 100 m run); re-simulation unless --no-resim.
 
-Run: .venv/bin/python bench/bench_replay.py runs/default-1/telemetry.mcap [--seconds 15] [--repeats 3]
+Run: .venv/bin/python bench/bench_replay.py [runs/default-1/telemetry.mcap] [--seconds 15] [--repeats 3]
      [--report-file runs/long-1/telemetry.mcap] [--rt-priority 10] [--no-resim]
+With no file, it first records a fresh `default` run of `--record-seconds` (so `make bench` needs no input).
 """
 
 from __future__ import annotations
@@ -19,12 +20,15 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from mcap.reader import make_reader
 
 from bus.inprocess import InProcessBus
+from fsw.cli import main as cli_main
+from fsw.provenance import banner
 from fsw.replay import Replayer, WallClock, realtime_priority
 from fsw.report import make_report
 from fsw.resim import resimulate
@@ -99,15 +103,31 @@ def timed_under(priority: int | None, fn: Callable[[], np.ndarray]) -> np.ndarra
         return fn()
 
 
+def record_fresh_run(seconds: float, out_dir: Path) -> str:
+    """Record `seconds` of the default scenario with this code and return the MCAP's path."""
+    code = cli_main(["run", "--scenario", "default", "--duration", str(seconds), "--out", str(out_dir),
+                     "--no-progress"])
+    path = out_dir / "telemetry.mcap"
+    if not path.exists():
+        raise SystemExit(f"bench_replay: the fresh default run (exit {code}) wrote no {path}")
+    return str(path)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("file")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("file", nargs="?", default=None, help="recording to replay (default: record a fresh run)")
+    ap.add_argument("--record-seconds", type=float, default=40.0,
+                    help="simulated seconds of the fresh default run recorded when no file is given")
     ap.add_argument("--seconds", type=float, default=15.0, help="log seconds replayed at 1x per repeat")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO priority for the real-time variant")
     ap.add_argument("--report-file", default=None, help="a second (e.g. 100 m) run to time `fsw report` on")
     ap.add_argument("--no-resim", action="store_true")
     args = ap.parse_args()
+    print(banner("bench_replay"))
+    if args.file is None:
+        args.file = record_fresh_run(args.record_seconds, Path(tempfile.mkdtemp(prefix="bench_replay_")))
+        print(f"recorded a fresh {args.record_seconds:.0f} s default run: {args.file}")
     rt = args.rt_priority if rt_permitted(args.rt_priority) else None
     print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 

@@ -20,6 +20,7 @@ from components.safeguard.hazard_map import CameraMount, HazardGrid, hazard_map_
 from components.safeguard.nav_map import Pose2D, TraversabilityGrid, arc_fan, arc_free_lengths
 from components.safeguard.stereo import SgbmSettings, StereoMatcher
 from components.safeguard.synthetic import Box, Pinhole, stereo_pair
+from fsw.provenance import banner
 
 REPEATS = 30
 
@@ -83,4 +84,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_safeguard"))
     main()

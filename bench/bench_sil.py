@@ -17,6 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 from fsw import deployment as deployment_mod
+from fsw.provenance import banner
 from fsw.runtime import System
 from hil_sim import scenario, sensors
 
@@ -79,4 +80,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_sil"))
     main()

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from fsw import deployment as deployment_mod
+from fsw.provenance import banner
 from fsw.runtime import System
 from fsw.scheduler import RateGroup, Runner
 from hil_sim import scenario as scenario_mod
@@ -225,4 +226,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_stack"))
     main()

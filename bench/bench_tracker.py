@@ -46,6 +46,7 @@ from components.tracker.synthetic import (
     cover_box,
     render_sequence,
 )
+from fsw.provenance import banner
 
 FRAME_SIZE = (320, 240)
 N_FRAMES = 120
@@ -353,4 +354,5 @@ def summarise(title: str, totals: dict[str, list[Row]]) -> dict[str, Row]:
 
 
 if __name__ == "__main__":
+    print(banner("bench_tracker"))
     main()

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from components.optical_flow import dense_lk, divergence, estimate_ttc
 from components.optical_flow.synthetic import gray_photo
+from fsw.provenance import banner
 
 Image = NDArray[np.float32]
 PHOTOS = ("gravel", "brick", "grass", "camera", "moon")
@@ -110,4 +111,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_ttc"))
     main()

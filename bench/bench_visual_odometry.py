@@ -50,6 +50,7 @@ from components.visual_odometry.synthetic import (
     stereo_frames,
     wall_plane,
 )
+from fsw.provenance import banner
 
 CAMERA = PinholeCamera(200.0, 200.0, 127.5, 127.5, 256, 256)
 INTRINSICS = Intrinsics(CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy)
@@ -309,4 +310,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_visual_odometry"))
     main()

@@ -59,6 +59,7 @@ from fsw.msgs.foxglove import Time
 from fsw.msgs.mission import ModeChange
 from fsw.msgs.nav import NavState, VisualMotion
 from fsw.msgs.vehicle import LocomotionCommand
+from fsw.provenance import banner
 from fsw.testing import ComponentHarness
 from hil_sim.camera import StereoRig, navcam_rig, rotation_world_from_body
 from hil_sim.render import sun_direction, warmup
@@ -474,4 +475,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_vo_drive"))
     main()

@@ -35,6 +35,7 @@ import zenoh
 from bus.zenoh_bus import ZenohBus, make_config
 from fsw.examples import Sample
 from fsw.msgs.sensors import Image
+from fsw.provenance import banner
 
 ROUNDS = 2000
 IMAGE_ROUNDS = 200
@@ -299,4 +300,5 @@ if __name__ == "__main__":
     elif len(sys.argv) == 3 and sys.argv[1] == "alive-raw":
         alive_raw(int(sys.argv[2]))
     else:
+        print(banner("bench_zenoh"))
         main()

@@ -9,6 +9,7 @@ import os
 import re
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -17,6 +18,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
 
 from fsw.cli import DEPLOYMENTS_DIR, main
 from fsw.node import PeerWatch, wait_for_peers
@@ -79,13 +83,31 @@ def read_until(proc: subprocess.Popen[str], text: str) -> None:
         assert line, f"process exited before printing {text!r}"
 
 
-def wait_for_growth(path: Path, size: int, timeout_s: float) -> None:
-    """Wait until another process has written `size` bytes to `path` (no event to block on: poll it)."""
+def recorded_count(path: Path, topic: str) -> int:
+    """Messages on `topic` in the complete records another process has written to `path` so far."""
+    channel_ids: set[int] = set()
+    count = 0
+    if not path.exists():
+        return 0
+    with path.open("rb") as f:
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, Channel) and record.topic == topic:
+                    channel_ids.add(record.id)
+                elif isinstance(record, Message) and record.channel_id in channel_ids:
+                    count += 1
+        except (EndOfFile, McapError, struct.error, ValueError):
+            pass
+    return count
+
+
+def wait_for_recorded(path: Path, topic: str, count: int, timeout_s: float) -> None:
+    """Wait until another process has recorded `count` messages on `topic` (a count, not a file size)."""
     deadline = time.monotonic() + timeout_s
-    grown = threading.Event()
-    while not (path.exists() and path.stat().st_size >= size):
-        assert time.monotonic() < deadline, f"{path} did not reach {size} bytes within {timeout_s} s"
-        grown.wait(0.05)
+    pause = threading.Event()
+    while recorded_count(path, topic) < count:
+        assert time.monotonic() < deadline, f"{path} did not hold {count} {topic} messages within {timeout_s} s"
+        pause.wait(0.1)
 
 
 @pytest.mark.slow
@@ -95,7 +117,7 @@ def test_killed_flight_process_is_reported_and_the_telemetry_so_far_is_readable(
     flight = node(dep, "flight")
     hw = node(dep, "hw")
     read_until(ground, "peers up: flight, hw")
-    wait_for_growth(tmp_path / "ground" / "telemetry.mcap", 64 << 10, timeout_s=60.0)
+    wait_for_recorded(tmp_path / "ground" / "telemetry.mcap", "/counter/count", 150, timeout_s=120.0)
     assert flight.poll() is None and hw.poll() is None
     flight.send_signal(signal.SIGKILL)
     read_until(ground, "node 'flight' lost")
