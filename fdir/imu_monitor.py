@@ -216,6 +216,15 @@ class ImuMonitorParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=
     steering_match_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.02
 
 
+def consistency_limits(p: ImuMonitorParams) -> ConsistencyLimits:
+    """The checks' tolerances from the monitor's parameters."""
+    return ConsistencyLimits(
+        window_s=p.window_s, min_imu_samples=p.min_imu_samples, min_wheel_samples=p.min_wheel_samples,
+        yaw_abs_tol_rad_s=p.yaw_abs_tol_rad_s, yaw_rel_tol=p.yaw_rel_tol, max_tilt_rate_rad_s=p.max_tilt_rate_rad_s,
+        still_wheel_rad_s=p.still_wheel_rad_s, rest_gyro_tol_rad_s=p.rest_gyro_tol_rad_s,
+        rest_accel_tol_m_s2=p.rest_accel_tol_m_s2, gravity_m_s2=p.gravity_m_s2)
+
+
 class ImuConsistencyMonitor(Component):
     """Gyro against wheel odometry, and the IMU at rest against zero rotation and gravity. Rate group: ctrl."""
 
@@ -238,18 +247,23 @@ class ImuConsistencyMonitor(Component):
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
-        assert isinstance(params, ImuMonitorParams)
-        p = params
-        self.p = p
+        p = self.p
         self.wheel_xy = wheel_positions(p.wheelbase_m, p.track_m)
-        self.checks = ImuConsistency(ConsistencyLimits(
-            window_s=p.window_s, min_imu_samples=p.min_imu_samples, min_wheel_samples=p.min_wheel_samples,
-            yaw_abs_tol_rad_s=p.yaw_abs_tol_rad_s, yaw_rel_tol=p.yaw_rel_tol,
-            max_tilt_rate_rad_s=p.max_tilt_rate_rad_s, still_wheel_rad_s=p.still_wheel_rad_s,
-            rest_gyro_tol_rad_s=p.rest_gyro_tol_rad_s, rest_accel_tol_m_s2=p.rest_accel_tol_m_s2,
-            gravity_m_s2=p.gravity_m_s2))
+        self.checks = ImuConsistency(consistency_limits(p))
         self.steering_history: deque[SteeringAngles] = deque(maxlen=64)
         self.last_motion: WheelMotion | None = None
+
+    @property
+    def p(self) -> ImuMonitorParams:
+        """The parameters in force (a SET_PARAM replaces `params`; nothing keeps a copy)."""
+        assert isinstance(self.params, ImuMonitorParams)
+        return self.params
+
+    def on_params_changed(self, ctx: StepContext) -> None:
+        """New geometry and tolerances from the next step; the windows keep their samples."""
+        p = self.p
+        self.wheel_xy = wheel_positions(p.wheelbase_m, p.track_m)
+        self.checks.limits = consistency_limits(p)
 
     def step(self, ctx: StepContext) -> None:
         for sample in ctx.new(self.imu):

@@ -2,16 +2,25 @@
 
 A parameter set is a frozen msgspec Struct; ranges are `Annotated[float, msgspec.Meta(ge=..., le=...)]`.
 A bad value is refused with an error naming the component, the parameter and the allowed range.
+
+Parameters change at run time (`fsw.SET_PARAM`) and act from the next step. One that a component can
+only take when it is built (the size of a buffer, a table file) is marked
+`Annotated[T, msgspec.Meta(...), RESTART_ONLY]`: a run-time change of it is refused, never accepted and
+ignored.
 """
 
 from __future__ import annotations
 
+import functools
 import re
 from typing import Any, TypeVar
 
 import msgspec
 
 P = TypeVar("P", bound="Params")
+
+RESTART_ONLY = msgspec.Meta(extra={"restart_only": True})
+"""Marks a parameter that takes effect only when its component is built: `Annotated[T, ..., RESTART_ONLY]`."""
 
 
 class Params(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -48,6 +57,8 @@ def allowed_range(params_type: type[Params], name: str) -> str:
 
 
 def _describe(t: msgspec.inspect.Type) -> str:
+    if isinstance(t, msgspec.inspect.Metadata):
+        return _describe(t.type)
     kind = type(t).__name__.removesuffix("Type").lower()
     bounds = []
     for attr, symbol in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
@@ -91,11 +102,39 @@ def _checked_field(params_type: type[Params], text: str) -> tuple[str, str]:
     return "params", text
 
 
+class RestartOnlyParameter(ParameterError):
+    """A run-time change of a parameter that takes effect only when the component is built."""
+
+    def __init__(self, component: str, parameter: str) -> None:
+        super().__init__(component, parameter, "restart-only: it takes effect only when the component is built "
+                         "(set it in the deployment; RESTART builds the component from there); not changed")
+
+
+@functools.cache
+def restart_only_fields(params_type: type) -> frozenset[str]:
+    """The fields of a parameter set marked RESTART_ONLY (on the field's type, or on one member of a union)."""
+    info = msgspec.inspect.type_info(params_type)
+    if not isinstance(info, msgspec.inspect.StructType):
+        raise ValueError(f"restart_only_fields: {params_type!r} is not a parameter set (a msgspec Struct)")
+    return frozenset(field.name for field in info.fields if _restart_only(field.type))
+
+
+def _restart_only(t: msgspec.inspect.Type) -> bool:
+    if isinstance(t, msgspec.inspect.Metadata):
+        return bool((t.extra or {}).get("restart_only")) or _restart_only(t.type)
+    if isinstance(t, msgspec.inspect.UnionType):
+        return any(_restart_only(member) for member in t.types)
+    return False
+
+
 def update_params(component: str, current: P, name: str, value: Any) -> P:
-    """A copy of `current` with one parameter changed, validated like a fresh load."""
+    """A copy of `current` with one parameter changed, validated like a fresh load; a restart-only
+    parameter is refused (RestartOnlyParameter)."""
     if name not in current.__struct_fields__:
         known = ", ".join(current.__struct_fields__) or "none"
         raise ParameterError(component, name, f"unknown parameter (known: {known})")
+    if name in restart_only_fields(type(current)):
+        raise RestartOnlyParameter(component, name)
     values = msgspec.structs.asdict(current)
     values[name] = value
     return load_params(component, type(current), values)

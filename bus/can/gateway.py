@@ -41,7 +41,7 @@ from fsw.msgs.vehicle import (
     SteeringAngles,
     WheelEncoders,
 )
-from fsw.params import Params
+from fsw.params import RESTART_ONLY, Params
 
 CAN_ERR_BUSOFF = 0x40
 """Bit of a SocketCAN error frame's id that says the controller went bus-off (linux/can/error.h)."""
@@ -65,7 +65,8 @@ def stuck_encoders(speeds_rad_s: list[float], *, moving_rad_s: float = 0.3, rati
 class CanGatewayParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     interface: Literal["virtual", "socketcan", "udp_multicast"] = "virtual"
     channel: str = "rover0"
-    role: Literal["fsw", "hardware"] = "fsw"
+    role: Annotated[Literal["fsw", "hardware"], RESTART_ONLY] = "fsw"
+    """Restart-only: the role decides which ports the deployment wires and which frames are sent."""
     silence_timeout_s: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 0.5
     heartbeat_period_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.1
     udp_port: Annotated[int, msgspec.Meta(ge=1024, le=65535)] = 43113
@@ -159,13 +160,17 @@ class CanGateway(Component):
         self.close()  # a second setup of the same instance must not leave a bus behind
         self._codec = VehicleCanCodec(max_sample_span_ns=round(p.max_sample_span_s * 1e9))
         self._last_rx_ns = ctx.time_ns
-        self._open(p)
+        self._attach(self._open(p), p)
 
     def on_params_changed(self, ctx: StepContext) -> None:
+        """A new interface, channel or port opens its bus before the old one is shut, so a bus that cannot
+        be opened raises (the change is refused) and the old one stays; the rest acts from the next step."""
         p = self._p(ctx)
-        if self._opened_with != (p.interface, p.channel, p.udp_port):
+        self._codec.assembler.max_span_ns = round(p.max_sample_span_s * 1e9)
+        if self._bus is not None and self._opened_with != (p.interface, p.channel, p.udp_port):
+            bus = self._open(p)
             self.close()
-            self._open(p)
+            self._attach(bus, p)
 
     def close(self) -> None:
         """Shut the python-can bus down (idempotent); the next `setup` opens a new one."""
@@ -189,7 +194,8 @@ class CanGateway(Component):
         except NotImplementedError:
             return -1
 
-    def _open(self, p: CanGatewayParams) -> None:
+    def _open(self, p: CanGatewayParams) -> can.BusABC:
+        """A python-can bus on the parameters' interface and channel (wrapped by `bus_wrapper`)."""
         options: dict[str, Any] = {}
         if p.interface == "udp_multicast":
             try:
@@ -207,6 +213,9 @@ class CanGateway(Component):
                 f"CAN gateway {self.name}: cannot open {p.interface} channel {p.channel!r}: {exc}") from exc
         if CanGateway.bus_wrapper is not None:
             bus = CanGateway.bus_wrapper(bus, p)
+        return bus
+
+    def _attach(self, bus: can.BusABC, p: CanGatewayParams) -> None:
         self._bus = bus
         self._finalizer = weakref.finalize(self, bus.shutdown)
         self._opened_with = (p.interface, p.channel, p.udp_port)

@@ -114,6 +114,25 @@ class GuidanceParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     map_timeout_s: Positive = 5.0
     path_rate_hz: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 1.0
 
+    def __post_init__(self) -> None:
+        if self.turn_exit_deg > self.turn_enter_deg:
+            raise ValueError(f"turn_exit_deg: {self.turn_exit_deg} must not exceed turn_enter_deg "
+                             f"({self.turn_enter_deg})")
+
+
+def _pursuit_settings(p: GuidanceParams) -> PursuitSettings:
+    return PursuitSettings(lookahead_m=p.lookahead_m, max_curvature=p.max_curvature,
+                           turn_enter_rad=math.radians(p.turn_enter_deg), turn_exit_rad=math.radians(p.turn_exit_deg))
+
+
+def _planner_settings(p: GuidanceParams) -> PlannerSettings:
+    return PlannerSettings(inflate_m=p.planner_inflate_m, cell_m=p.planner_cell_m, unknown_cost=p.planner_unknown_cost)
+
+
+def _trajectory(p: GuidanceParams) -> tuple[object, ...]:
+    """The parameters that define the operator's trajectory (a change restarts the path)."""
+    return p.mode, p.start, tuple(p.waypoints), p.goal, p.target
+
 
 @dataclass(frozen=True, eq=False)
 class _MapGrid:
@@ -167,17 +186,10 @@ class Guidance(Component):
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
-        assert isinstance(params, GuidanceParams)
-        p = params
-        if p.turn_exit_deg > p.turn_enter_deg:
-            raise ValueError(f"component '{name}': parameter 'turn_exit_deg' ({p.turn_exit_deg}) must not exceed "
-                             f"turn_enter_deg ({p.turn_enter_deg})")
-        self.p = p
-        self.settings = PursuitSettings(lookahead_m=p.lookahead_m, max_curvature=p.max_curvature,
-                                        turn_enter_rad=math.radians(p.turn_enter_deg),
-                                        turn_exit_rad=math.radians(p.turn_exit_deg))
-        self.planner = PlannerSettings(inflate_m=p.planner_inflate_m, cell_m=p.planner_cell_m,
-                                       unknown_cost=p.planner_unknown_cost)
+        p = self.p
+        self.settings = _pursuit_settings(p)
+        self.planner = _planner_settings(p)
+        self.trajectory_applied = _trajectory(p)
         self.current_mode: str = p.mode
         self.goal = p.goal
         self.target_xy = p.target
@@ -203,6 +215,32 @@ class Guidance(Component):
         self.command_id = 0
         self.last_mode_cmd = ""
         self.next_path_t = 0.0
+
+    @property
+    def p(self) -> GuidanceParams:
+        """The parameters in force (a SET_PARAM replaces `params`; nothing keeps a copy)."""
+        assert isinstance(self.params, GuidanceParams)
+        return self.params
+
+    def on_params_changed(self, ctx: StepContext) -> None:
+        """Rebuild what is derived from the parameters; a changed trajectory (mode, start, waypoints,
+        goal, target) restarts the path as a new designation does."""
+        p = self.p
+        self.settings = _pursuit_settings(p)
+        if self.pursuit is not None:
+            self.pursuit.settings = self.settings
+        planner = _planner_settings(p)
+        if planner != self.planner:
+            self.planner, self.map_cache = planner, None
+        trajectory = _trajectory(p)
+        if trajectory == self.trajectory_applied:
+            return
+        mode, _, _, goal, target = self.trajectory_applied
+        self.trajectory_applied = trajectory
+        self.current_mode = p.mode if p.mode != mode else self.current_mode
+        self.goal = p.goal if p.goal != goal else self.goal
+        self.target_xy = p.target if p.target != target else self.target_xy
+        self._reset(ctx, "trajectory parameters changed")
 
     # -- the step ------------------------------------------------------------------------------------
 

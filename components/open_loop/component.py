@@ -18,13 +18,14 @@ from fsw.context import StepContext
 from fsw.msgs.core import Severity
 from fsw.msgs.foxglove import Pose, PoseInFrame, Quaternion, Time, Vector3
 from fsw.msgs.vehicle import LocomotionCommand
-from fsw.params import Params
+from fsw.params import RESTART_ONLY, Params
 
 
 class OpenLoopParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """start = (x m, y m, yaw deg counter-clockwise from east); waypoints = [(x, y), ...] in order."""
+    """start = (x m, y m, yaw deg counter-clockwise from east; restart-only: dead reckoning starts from
+    it); waypoints = [(x, y), ...] in order (a new list is driven from its first waypoint)."""
 
-    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start: Annotated[tuple[float, float, float], RESTART_ONLY] = (0.0, 0.0, 0.0)
     waypoints: list[tuple[float, float]] = []
     speed_m_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.2
     turn_rate_rad_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.2
@@ -48,16 +49,30 @@ class OpenLoopDriver(Component):
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
-        assert isinstance(params, OpenLoopParams)
-        self.p = params
-        x, y, yaw_deg = params.start
+        p = self.p
+        x, y, yaw_deg = p.start
         self.reckoner = DeadReckoner(x, y, math.radians(yaw_deg))
-        self.planner = LegPlanner(list(params.waypoints), speed_m_s=params.speed_m_s,
-                                  turn_rate_rad_s=params.turn_rate_rad_s,
-                                  heading_tolerance_rad=math.radians(params.heading_tolerance_deg))
+        self.planner = LegPlanner(list(p.waypoints), speed_m_s=p.speed_m_s, turn_rate_rad_s=p.turn_rate_rad_s,
+                                  heading_tolerance_rad=math.radians(p.heading_tolerance_deg))
         self.last = Motion("stop")
         self.command_id = 0
         self._phase_key = ("", -1)
+
+    @property
+    def p(self) -> OpenLoopParams:
+        """The parameters in force (a SET_PARAM replaces `params`; nothing keeps a copy)."""
+        assert isinstance(self.params, OpenLoopParams)
+        return self.params
+
+    def on_params_changed(self, ctx: StepContext) -> None:
+        """Speed, turn rate and tolerance act on the leg being driven; a new waypoint list is driven from
+        its first waypoint."""
+        p = self.p
+        if list(p.waypoints) != self.planner.waypoints:
+            self.planner = LegPlanner(list(p.waypoints), speed_m_s=p.speed_m_s, turn_rate_rad_s=p.turn_rate_rad_s,
+                                      heading_tolerance_rad=math.radians(p.heading_tolerance_deg))
+        self.planner.speed, self.planner.turn_rate = p.speed_m_s, p.turn_rate_rad_s
+        self.planner.tolerance = math.radians(p.heading_tolerance_deg)
 
     def step(self, ctx: StepContext) -> None:
         self.reckoner.advance(self.last.speed_m_s, self.last.turn_rate_rad_s, ctx.dt)

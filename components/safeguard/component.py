@@ -14,7 +14,7 @@ a SceneUpdate for Foxglove (`/safeguard/scene`). Rate group: ctrl (10 Hz).
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Any
 
 import msgspec
 import numpy as np
@@ -46,7 +46,7 @@ from fsw.msgs.foxglove import (
 from fsw.msgs.mission import ModeChange
 from fsw.msgs.nav import FlowSummary, HazardMap, NavState
 from fsw.msgs.vehicle import LocomotionCommand
-from fsw.params import Params
+from fsw.params import RESTART_ONLY, Params
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Fraction = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
@@ -63,7 +63,8 @@ class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     flickering cell at its edge from stopping an arc guidance chose), is free for less than
     `stop_distance_m`; a point turn is clear when no obstacle (a step over
     `obstacle_step_m`: a slope does not hit the wheels) lies within `turn_radius_m` (the footprint's
-    half diagonal, 1.06 m, and a margin)."""
+    half diagonal, 1.06 m, and a margin). The map's resolution and size are fixed when the safeguard is
+    built (restart-only): they shape the map it has gathered."""
 
     ttc_stop_s: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 5.0
     ttc_window_s: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.5
@@ -76,8 +77,8 @@ class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     balance_max_turn_rate: Annotated[float, msgspec.Meta(ge=0.0, le=2.0)] = 0.05
     steer_smoothing: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.3
     stereo_steer_weight: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.5
-    map_resolution_m: Annotated[float, msgspec.Meta(ge=0.05, le=1.0)] = 0.2
-    map_size_m: Annotated[float, msgspec.Meta(ge=5.0, le=200.0)] = 30.0
+    map_resolution_m: Annotated[float, msgspec.Meta(ge=0.05, le=1.0), RESTART_ONLY] = 0.2
+    map_size_m: Annotated[float, msgspec.Meta(ge=5.0, le=200.0), RESTART_ONLY] = 30.0
     map_forget: Fraction = 0.9
     map_range_scale_m: Positive = 2.5
     map_rate_hz: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 1.0
@@ -96,6 +97,20 @@ class SafeguardParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     obstacle_step_m: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 0.25
     scene_max_cubes: Annotated[int, msgspec.Meta(ge=0, le=20000)] = 400
     scene_radius_m: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 8.0
+
+
+def _ttc_settings(p: SafeguardParams) -> dict[str, Any]:
+    return {"window_s": p.ttc_window_s, "confirm_frames": p.ttc_confirm_frames,
+            "min_valid_fraction": p.min_valid_fraction, "min_closing": p.ttc_min_closing}
+
+
+def _arc_geometries(p: SafeguardParams) -> tuple[ArcGeometry, ArcGeometry]:
+    """How the fan's arcs are swept (the planning swath) and how the commanded arc is (the wheels alone)."""
+    sample_m = min(0.1, 0.5 * p.map_resolution_m)
+    swath = ArcGeometry(length_m=p.arc_length_m, half_width_m=p.half_width_m, front_m=p.front_m, sample_m=sample_m)
+    envelope = ArcGeometry(length_m=p.arc_length_m, half_width_m=min(p.envelope_half_width_m, p.half_width_m),
+                           front_m=p.front_m, sample_m=sample_m)
+    return swath, envelope
 
 
 class Safeguard(Component):
@@ -129,22 +144,15 @@ class Safeguard(Component):
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
-        assert isinstance(params, SafeguardParams)
-        p = params
-        self.p = p
-        self.ttc = TtcMonitor(window_s=p.ttc_window_s, confirm_frames=p.ttc_confirm_frames,
-                              min_valid_fraction=p.min_valid_fraction, min_closing=p.ttc_min_closing)
+        p = self.p
+        self.ttc = TtcMonitor(**_ttc_settings(p))
         self.grid = TraversabilityGrid(resolution_m=p.map_resolution_m, size_m=p.map_size_m,
                                        recentre_margin_m=min(8.0, 0.3 * p.map_size_m), forget=p.map_forget,
                                        range_scale_m=p.map_range_scale_m)
         self.obstacles = TraversabilityGrid(resolution_m=p.map_resolution_m, size_m=p.map_size_m,
                                             recentre_margin_m=min(8.0, 0.3 * p.map_size_m), forget=p.map_forget,
                                             range_scale_m=p.map_range_scale_m)
-        sample_m = min(0.1, 0.5 * p.map_resolution_m)
-        self.geometry = ArcGeometry(length_m=p.arc_length_m, half_width_m=p.half_width_m, front_m=p.front_m,
-                                    sample_m=sample_m)
-        self.envelope = ArcGeometry(length_m=p.arc_length_m, half_width_m=min(p.envelope_half_width_m, p.half_width_m),
-                                    front_m=p.front_m, sample_m=sample_m)
+        self.geometry, self.envelope = _arc_geometries(p)
         self.fan = arc_fan(p.arc_count, p.max_curvature)
         self.flow_bias = 0.0
         self.last_divergence = math.nan
@@ -154,6 +162,23 @@ class Safeguard(Component):
         self.stopped_for = ""
         self.last_z = 0.0
         self.last_xy = (0.0, 0.0)
+
+    @property
+    def p(self) -> SafeguardParams:
+        """The parameters in force (a SET_PARAM replaces `params`; nothing keeps a copy)."""
+        assert isinstance(self.params, SafeguardParams)
+        return self.params
+
+    def on_params_changed(self, ctx: StepContext) -> None:
+        """Rebuild the arcs; the time-to-contact monitor and the maps keep what they have seen and take
+        the new settings."""
+        p = self.p
+        fan = arc_fan(p.arc_count, p.max_curvature)
+        self.geometry, self.envelope = _arc_geometries(p)
+        self.fan = fan
+        self.ttc.configure(**_ttc_settings(p))
+        for grid in (self.grid, self.obstacles):
+            grid.forget, grid.range_scale_m = p.map_forget, p.map_range_scale_m
 
     def step(self, ctx: StepContext) -> None:
         p = self.p

@@ -35,6 +35,15 @@ class TtcMonitor:
 
     def __init__(self, *, window_s: float = 0.5, confirm_frames: int = 2, min_valid_fraction: float = 0.2,
                  min_closing: float = 0.0) -> None:
+        self._recent: deque[tuple[float, float]] = deque(maxlen=confirm_frames)
+        self._confirmed: deque[tuple[float, float]] = deque()
+        self.configure(window_s=window_s, confirm_frames=confirm_frames, min_valid_fraction=min_valid_fraction,
+                       min_closing=min_closing)
+
+    def configure(self, *, window_s: float, confirm_frames: int, min_valid_fraction: float,
+                  min_closing: float) -> None:
+        """Take new settings (from the next frame), keeping the frames seen: a parameter change must not
+        release a confirmed time to contact."""
         if not (window_s >= 0 and math.isfinite(window_s)):
             raise ValueError(f"TtcMonitor: window_s must be a finite number >= 0, got {window_s}")
         if confirm_frames < 1:
@@ -47,8 +56,7 @@ class TtcMonitor:
         self.confirm_frames = confirm_frames
         self.min_valid_fraction = min_valid_fraction
         self.min_closing = min_closing
-        self._recent: deque[tuple[float, float]] = deque(maxlen=confirm_frames)
-        self._confirmed: deque[tuple[float, float]] = deque()
+        self._recent = deque(self._recent, maxlen=confirm_frames)
 
     def add(self, t_s: float, ttc_s: float, *, valid_fraction: float, approaching_possible: bool) -> float:
         """Take one frame's estimate (NaN = no estimate) and return its confirmed time to contact."""

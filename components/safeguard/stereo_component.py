@@ -100,19 +100,30 @@ class StereoHazards(Component):
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
-        assert isinstance(params, StereoHazardsParams)
-        p = params
-        self.p = p
-        self.matcher = StereoMatcher(SgbmSettings(num_disparities=p.num_disparities, block_size=p.block_size,
-                                                  mode=p.sgbm_mode))
-        self.grid = HazardGrid(resolution_m=p.resolution_m, x_min_m=p.x_min_m, x_max_m=p.x_max_m,
-                               half_width_m=p.half_width_m)
-        self.limits = HazardLimits(max_step_m=p.max_step_m, max_tilt_deg=p.max_tilt_deg,
-                                   max_roughness_m=p.max_roughness_m, safe_fraction=p.safe_fraction,
-                                   min_cell_points=p.min_cell_points, min_cells=p.min_cells,
-                                   cell_height_quantile=p.cell_height_quantile)
+        self._configure()
         self.last_pair: tuple[int, int] | None = None
         self.count = 0
+
+    @property
+    def p(self) -> StereoHazardsParams:
+        """The parameters in force (a SET_PARAM replaces `params`; nothing keeps a copy)."""
+        assert isinstance(self.params, StereoHazardsParams)
+        return self.params
+
+    def on_params_changed(self, ctx: StepContext) -> None:
+        self._configure()
+
+    def _configure(self) -> None:
+        """The matcher, grid and limits the parameters give (none of them holds state between pairs)."""
+        p = self.p
+        settings = SgbmSettings(num_disparities=p.num_disparities, block_size=p.block_size, mode=p.sgbm_mode)
+        grid = HazardGrid(resolution_m=p.resolution_m, x_min_m=p.x_min_m, x_max_m=p.x_max_m,
+                          half_width_m=p.half_width_m)
+        limits = HazardLimits(max_step_m=p.max_step_m, max_tilt_deg=p.max_tilt_deg,
+                              max_roughness_m=p.max_roughness_m, safe_fraction=p.safe_fraction,
+                              min_cell_points=p.min_cell_points, min_cells=p.min_cells,
+                              cell_height_quantile=p.cell_height_quantile)
+        self.matcher, self.grid, self.limits = StereoMatcher(settings), grid, limits
 
     def step(self, ctx: StepContext) -> None:
         left, right = ctx.latest(self.left), ctx.latest(self.right)

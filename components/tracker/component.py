@@ -134,6 +134,14 @@ def tracker_params(params: TargetTrackingParams) -> TrackerParams:
     return TrackerParams(**values)  # type: ignore[arg-type]
 
 
+def designated_target(params: TargetTrackingParams) -> Target | None:
+    """The target the parameters designate (None: none yet)."""
+    if params.target_xy is None:
+        return None
+    return Target(params.target_xy[0], params.target_xy[1], params.target_diameter_m, params.target_height_m,
+                  params.target_ground_z_m)
+
+
 class DesignateArgs(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A new target: world position, size, and optionally the ground height under it."""
 
@@ -456,17 +464,37 @@ class TargetTracking(Component):
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
-        assert isinstance(params, TargetTrackingParams)
-        self.p = params
-        self.tracker_settings = tracker_params(params)
-        self.mounting = Mounting.from_params(params)
-        self.goal: Target | None = None
-        if params.target_xy is not None:
-            self.goal = Target(params.target_xy[0], params.target_xy[1], params.target_diameter_m,
-                               params.target_height_m, params.target_ground_z_m)
+        p = self.p
+        self.tracker_settings = tracker_params(p)
+        self.mounting = Mounting.from_params(p)
+        self.designated = designated_target(p)
+        self.goal: Target | None = self.designated
         self.poses = PoseHistory()
         self.camera: Intrinsics | None = None
         self._reset_track()
+
+    @property
+    def p(self) -> TargetTrackingParams:
+        """The parameters in force (a SET_PARAM replaces `params`; nothing keeps a copy)."""
+        assert isinstance(self.params, TargetTrackingParams)
+        return self.params
+
+    def on_params_changed(self, ctx: StepContext) -> None:
+        """New mounting at once; a new designation (target_*) or new tracker settings restart the track
+        on the next frame, as DESIGNATE does."""
+        p = self.p
+        self.mounting = Mounting.from_params(p)
+        settings, designated = tracker_params(p), designated_target(p)
+        why = []
+        if designated != self.designated:
+            self.designated = self.goal = designated
+            why.append("target designated by parameter")
+        if settings != self.tracker_settings:
+            self.tracker_settings = settings
+            why.append("tracker settings changed")
+        if why:
+            self._reset_track()
+            ctx.event(Severity.ACTIVITY_LO, "target_track_restarted", f"track restarts: {', '.join(why)}")
 
     def _reset_track(self) -> None:
         self.tracker: TargetTracker | None = None

@@ -304,6 +304,13 @@ class VisualOdometry(Component):
         self.outcomes: deque[bool] = deque(maxlen=params.success_window)
         self.current_mode = ""
 
+    def on_params_changed(self, ctx: StepContext) -> None:
+        """The VO tuning and the success window follow the parameters (the newest outcomes are kept)."""
+        p = ctx.params
+        assert isinstance(p, VisualOdometryParams)
+        self.vo = vo_params(p)
+        self.outcomes = deque(self.outcomes, maxlen=p.success_window)
+
     # -- inputs ------------------------------------------------------------------------------------
 
     def _take_inputs(self, ctx: StepContext) -> None:
