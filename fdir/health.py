@@ -9,7 +9,12 @@ Consumes the scheduler's `HealthReport`s (`/fsw/health`) and its events (`/fsw/e
   choice) are not judged at all.
 - overruns: new rate-group overruns since the previous report (from `group_overruns`, and counted as
   they happen from `rate_group_overrun` events; the report corrects events lost to throttling).
-- failures and restarts.
+- failures and restarts: a failure between two reports whose event was lost (throttled, or a crash
+  and restart within one period) is still seen, from the report's typed `failures` count.
+- usability (`unusable`): whether a component can be relied on right now, from the typed report only:
+  its state is OK, it stepped since the previous report, and it did not overrun its rate group in the
+  last one (a step that hangs or runs slow). FDIR uses it to never switch navigation onto a component
+  that is itself failed or hung (`fdir.engine`).
 
 The results are published as samples of reserved `fsw.*` channels (`fsw` is the framework's name, no
 component may use it), so the table's watchpoints bind to them like to any other telemetry; the
@@ -21,7 +26,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from fsw.msgs.core import Event, HealthReport
+from fsw.msgs.core import ComponentHealth, Event, HealthReport
 
 HEALTH_SOURCE = "fsw"
 
@@ -72,6 +77,10 @@ class _ComponentState:
     failed: bool = False
     restarts: int = 0
     level: str = "ok"
+    state: str = "OK"
+    failures: int = 0
+    overruns: int = 0
+    new_overruns: int = 0
 
 
 @dataclass
@@ -100,6 +109,8 @@ class HealthMonitor:
         if not component or not self._monitored(component):
             return [], []
         state = self.components.setdefault(component, _ComponentState(steps=-1))
+        if event.event_id == "component_failed":
+            state.failures += 1
         if event.event_id == "component_failed" and not state.failed:
             state.failed = True
             return self._failure_samples(), [HealthNotice("failed", component,
@@ -120,7 +131,7 @@ class HealthMonitor:
             if not self._monitored(comp.name):
                 continue
             restarts += comp.restarts
-            notices += self._judge(comp.name, comp.state, comp.steps, comp.restarts)
+            notices += self._judge(comp)
         for group, count in report.group_overruns.items():
             self._overruns[group] = max(self._overruns.get(group, 0), count)
         total = self.total_overruns
@@ -131,13 +142,24 @@ class HealthMonitor:
                    ("fsw.new_overruns", new_overruns), ("fsw.overruns", total), ("fsw.restarts", restarts)]
         return samples, notices
 
-    def _judge(self, name: str, state: str, steps: int, restarts: int) -> list[HealthNotice]:
+    def _judge(self, comp: ComponentHealth) -> list[HealthNotice]:
+        name, state, steps, restarts = comp.name, comp.state, comp.steps, comp.restarts
         known = self.components.get(name)
         if known is None or known.steps < 0:
             failed = state == "FAILED" or (known is not None and known.failed)
-            self.components[name] = _ComponentState(steps=steps, failed=failed, restarts=restarts)
+            self.components[name] = _ComponentState(steps=steps, failed=failed, restarts=restarts, state=state,
+                                                    failures=comp.failures, overruns=comp.overruns)
             return []
         notices: list[HealthNotice] = []
+        unseen_failures = comp.failures - known.failures
+        if unseen_failures > 0 and state != "FAILED":
+            notices.append(HealthNotice("failed", name, f"component '{name}' failed {unseen_failures} time(s) "
+                                                        f"since the previous health report ({comp.failures} "
+                                                        "so far)"))
+        known.failures = comp.failures
+        known.state = state
+        known.new_overruns = max(0, comp.overruns - known.overruns)
+        known.overruns = comp.overruns
         if restarts > known.restarts:
             notices.append(HealthNotice("restarted", name,
                                         f"component '{name}' restarted ({restarts} so far)"))
@@ -167,6 +189,24 @@ class HealthMonitor:
         dead = [n for n, s in self.components.items() if s.missed >= self.config.fatal_reports]
         critical = {n for n in (*failed, *dead) if n in self.config.critical}
         return [("fsw.failed_components", len(failed)), ("fsw.critical_failed", len(critical))]
+
+    def unusable(self, name: str) -> str:
+        """Why component `name` cannot be relied on now ("" when it can, or when no report named it yet),
+        judged from the typed health reports: not OK (FAILED, DISABLED, INHIBITED...), not stepping since
+        the previous report (a hang), or overrunning its rate group in the last one (hung or slow)."""
+        known = self.components.get(name)
+        if known is None or known.steps < 0:
+            return ""
+        if known.state != "OK":
+            return f"'{name}' is {known.state}"
+        if known.failed:
+            return f"'{name}' failed"
+        if known.missed > 0:
+            return f"'{name}' has not stepped for {known.missed} health report(s) (hung)"
+        if known.new_overruns > 0:
+            return f"'{name}' overran its rate group {known.new_overruns} time(s) in the last health report " \
+                   "(hung or slow)"
+        return ""
 
     @property
     def total_overruns(self) -> int:

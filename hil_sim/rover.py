@@ -5,6 +5,10 @@ believable sensor data from it:
 
 - the commanded motion (`LocomotionCommand`: Ackermann drive with speed and curvature, point turn,
   stop) is followed within acceleration limits; this *wheel motion* is what the encoders see;
+- the motor controllers have a command watchdog, as real motor drives do: once a command was taken,
+  if no new one arrives for `DriveLimits.command_timeout_s` the wheels decelerate to a stop within the
+  acceleration limits, speed and turn rate together so the steering angles do not move; the next
+  command resumes driving;
 - the *true* motion is the wheel motion times (1 - slip), plus a lateral drift down side slopes; slip
   grows with the uphill slope and the soil (bedrock low, regolith moderate, loose sand high, reaching
   100 % at the soil's critical slope);
@@ -82,7 +86,8 @@ class RoverGeometry:
 
 @dataclass(frozen=True)
 class DriveLimits:
-    """Locomotion limits and the suspension's smoothing time constant."""
+    """Locomotion limits, the motor controllers' command watchdog timeout (no command for longer: stop)
+    and the suspension's smoothing time constant."""
 
     max_speed_m_s: float = 0.3
     max_accel_m_s2: float = 0.2
@@ -325,11 +330,23 @@ class Rover:
         self._command_t = t
         return True
 
+    @property
+    def watchdog_tripped(self) -> bool:
+        """True while the command watchdog holds the wheels: a command was taken once, and none for longer
+        than `limits.command_timeout_s` since (before the first command there is nothing to watch)."""
+        return (math.isfinite(self._command_t)
+                and self.state.t - self._command_t > self.limits.command_timeout_s)
+
+    @property
+    def command_age_s(self) -> float:
+        """Seconds since the last accepted command (inf before the first)."""
+        return self.state.t - self._command_t
+
     def _targets(self) -> tuple[float, float]:
-        """Target (speed, yaw rate) of the current command, within limits; stop after a timeout."""
+        """Target (speed, yaw rate) of the current command, within limits."""
         lim = self.limits
         cmd = self._command
-        if self.state.t - self._command_t > lim.command_timeout_s or cmd.mode == "stop":
+        if cmd.mode == "stop":
             return 0.0, 0.0
         if cmd.mode == "point_turn":
             return 0.0, max(-lim.max_turn_rate_rad_s, min(lim.max_turn_rate_rad_s, cmd.turn_rate_rad_s))
@@ -348,9 +365,12 @@ class Rover:
             raise ValueError(f"Rover.step: dt must be > 0, got {dt}")
         st = self.state
         lim = self.limits
-        target_v, target_w = self._targets()
-        st.wheel_speed_m_s = _approach(st.wheel_speed_m_s, target_v, lim.max_accel_m_s2 * dt)
-        st.wheel_yaw_rate_rad_s = _approach(st.wheel_yaw_rate_rad_s, target_w, lim.max_yaw_accel_rad_s2 * dt)
+        if self.watchdog_tripped:
+            self._watchdog_decelerate(dt)
+        else:
+            target_v, target_w = self._targets()
+            st.wheel_speed_m_s = _approach(st.wheel_speed_m_s, target_v, lim.max_accel_m_s2 * dt)
+            st.wheel_yaw_rate_rad_s = _approach(st.wheel_yaw_rate_rad_s, target_w, lim.max_yaw_accel_rad_s2 * dt)
         ground_speeds, self.steering = wheel_kinematics(self.wheel_xy, st.wheel_speed_m_s, st.wheel_yaw_rate_rad_s,
                                                         self.steering)
         self.wheel_rates = np.where(self.stalled, 0.0, ground_speeds / self.geometry.wheel_radius_m)
@@ -370,6 +390,18 @@ class Rover:
         st.speed_m_s, st.lateral_m_s, st.yaw_rate_rad_s = speed, lateral, yaw_rate
         self._move_to(x, y, yaw, dt)
         return collision
+
+    def _watchdog_decelerate(self, dt: float) -> None:
+        """Command watchdog: bring speed and turn rate to zero as fast as both acceleration limits allow,
+        scaling them together so that their ratio, hence every wheel's steering angle, stays as it was."""
+        st = self.state
+        lim = self.limits
+        v, w = abs(st.wheel_speed_m_s), abs(st.wheel_yaw_rate_rad_s)
+        allowed = min(lim.max_accel_m_s2 * dt / v if v > 0 else math.inf,
+                      lim.max_yaw_accel_rad_s2 * dt / w if w > 0 else math.inf)
+        keep = max(0.0, 1.0 - allowed)
+        st.wheel_speed_m_s *= keep
+        st.wheel_yaw_rate_rad_s *= keep
 
     def _true_motion(self, dt: float, ground_speeds: FloatArray) -> tuple[float, float, float]:
         """True (forward speed, lateral speed, yaw rate) from the wheel motion, soil, slope and stalls."""

@@ -10,6 +10,16 @@ onto `/can/rx`, and feed `cmd` from the gateway's decoded commands; with `can_fa
 simulator leaves CAN corruption and loss to the gateway (it still announces them on `/sim/faults`).
 Nothing here imports the gateway.
 
+Motor command watchdog: the simulated motor controllers stop the wheels when locomotion commands stop
+arriving for `motor_command_timeout_s` (the hardware's last line of defence, e.g. when the framework
+stops stepping the components that command motion after a critical failure). The simulator says so:
+a `motor_watchdog_tripped` event (and `motor_watchdog_cleared` when commands return) and the telemetry
+channel `sim.motor_watchdog`.
+
+Parameters are live: a `SET_PARAM` takes effect from the next step, except those marked `RESTART_ONLY`
+(the world, its seed, the cameras' rigs, rates and noise streams, the IMU's noise, the camera latency,
+and the initial scene's rock filter), which only change when the simulator is restarted.
+
 Camera latency: with `camera_latency_s` > 0 a frame is rendered on a worker thread from the pose at its
 capture while the flight software runs on (the renderer releases the GIL), and published that much later,
 stamped with its capture time, as a real camera's readout and transfer delay. Runs stay reproducible:
@@ -37,7 +47,7 @@ from fsw.msgs.foxglove import FrameTransform, PoseInFrame, SceneUpdate, Time
 from fsw.msgs.mission import FaultStatus, MissionStatus
 from fsw.msgs.sensors import CameraCalibration, Image
 from fsw.msgs.vehicle import ImuSample, LocomotionCommand, MotorStatus, SteeringAngles, WheelEncoders
-from fsw.params import Params
+from fsw.params import RESTART_ONLY, Params
 from hil_sim import truth
 from hil_sim.camera import hazcam_rig, navcam_rig
 from hil_sim.faults import (
@@ -50,13 +60,14 @@ from hil_sim.faults import (
     corrupt_message,
 )
 from hil_sim.render import sun_direction
-from hil_sim.rover import SOIL_NAMES, Rover
+from hil_sim.rover import SOIL_NAMES, DriveLimits, Rover
 from hil_sim.scenario import Scenario, build_terrain, load
 from hil_sim.sensors import EncoderModel, ImuModel, ImuNoise, MotorModel, StereoCamera, StereoFrame, steering_message
 from hil_sim.terrain import Terrain
 
 Hz = Annotated[float, msgspec.Meta(ge=0.0, le=100.0)]
 Pixels = Annotated[int, msgspec.Meta(ge=16, le=2048)]
+PositiveHz = Annotated[float, msgspec.Meta(gt=0.0, le=100.0)]
 
 VEHICLE_RX = "vehicle_rx"
 VEHICLE_TX = "vehicle_tx"
@@ -67,32 +78,37 @@ class SimParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Simulator parameters. `scenario` is a shipped scenario name or a TOML path; `run_seed` gives the
     terrain seed when the scenario's world has none (the scheduler's seeded ctx.rng drives all noise);
     `camera_latency_s` is the delay from a frame's capture to its publication (0: the same step, rendered
-    in line; > 0: rendered on a worker thread beside the flight software, see the module docstring)."""
+    in line; > 0: rendered on a worker thread beside the flight software, see the module docstring);
+    `motor_command_timeout_s` is the motor controllers' command watchdog: no locomotion command for
+    longer and the wheels are stopped. Its default, 1 s, is ten periods of guidance's 10 Hz `ctrl` rate
+    group (the deployments' rate for it) and the factory default of common motor drives' watchdogs.
+    Every number is bounded and finite, so `fsw check` refuses what the simulator could not run."""
 
-    scenario: str = "default"
-    run_seed: Annotated[int, msgspec.Meta(ge=0)] = 0
-    time_limit_s: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
-    navcam_rate_hz: Hz = 10.0
-    navcam_width: Pixels = 256
-    navcam_height: Pixels = 256
-    loccam_rate_hz: Hz = 0.0
-    loccam_width: Pixels = 256
-    loccam_height: Pixels = 256
-    calibration_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 1.0
-    truth_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 50.0
-    mission_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 1.0
-    telemetry_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 10.0
+    scenario: Annotated[str, RESTART_ONLY] = "default"
+    run_seed: Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1), RESTART_ONLY] = 0
+    time_limit_s: Annotated[float, msgspec.Meta(gt=0.0, le=1e7)] | None = None
+    navcam_rate_hz: Annotated[Hz, RESTART_ONLY] = 10.0
+    navcam_width: Annotated[Pixels, RESTART_ONLY] = 256
+    navcam_height: Annotated[Pixels, RESTART_ONLY] = 256
+    loccam_rate_hz: Annotated[Hz, RESTART_ONLY] = 0.0
+    loccam_width: Annotated[Pixels, RESTART_ONLY] = 256
+    loccam_height: Annotated[Pixels, RESTART_ONLY] = 256
+    calibration_rate_hz: PositiveHz = 1.0
+    truth_rate_hz: PositiveHz = 50.0
+    mission_rate_hz: PositiveHz = 1.0
+    telemetry_rate_hz: PositiveHz = 10.0
     publish_depth: bool = False
-    image_noise: bool = True
-    imu_noise: bool = True
+    image_noise: Annotated[bool, RESTART_ONLY] = True
+    imu_noise: Annotated[bool, RESTART_ONLY] = True
     slip_noise: bool = True
     shadows: bool = True
     exposure: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 1.0
     stop_at_goal: bool = True
-    stuck_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 10.0
+    stuck_timeout_s: Annotated[float, msgspec.Meta(gt=0.0, le=3600.0)] = 10.0
     can_faults_at: Literal["sim", "gateway"] = "sim"
-    scene_min_rock_height_m: Annotated[float, msgspec.Meta(ge=0.0)] = 0.1
-    camera_latency_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
+    scene_min_rock_height_m: Annotated[float, msgspec.Meta(ge=0.0, le=100.0), RESTART_ONLY] = 0.1
+    camera_latency_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0), RESTART_ONLY] = 0.0
+    motor_command_timeout_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 1.0
 
 
 @dataclass(frozen=True)
@@ -106,18 +122,33 @@ class _PendingFrame:
     frame: Future[StereoFrame]
 
 
+def _period_ns(rate_hz: float) -> int:
+    return round(1e9 / rate_hz) if rate_hz > 0 else 0
+
+
 class _Every:
     """A periodic schedule on simulated time (deterministic: integer nanoseconds)."""
 
     def __init__(self, rate_hz: float) -> None:
-        self.period_ns = round(1e9 / rate_hz) if rate_hz > 0 else 0
+        self.period_ns = _period_ns(rate_hz)
         self.next_ns = 0
+        self.last_ns: int | None = None
 
     def due(self, time_ns: int) -> bool:
         if self.period_ns == 0 or time_ns < self.next_ns:
             return False
+        self.last_ns = time_ns
         self.next_ns += self.period_ns * max(1, (time_ns - self.next_ns) // self.period_ns + 1)
         return True
+
+    def set_rate(self, rate_hz: float) -> None:
+        """A new rate (a live parameter change): the next time falls one new period after the last one."""
+        period = _period_ns(rate_hz)
+        if period == self.period_ns:
+            return
+        self.period_ns = period
+        if self.last_ns is not None:
+            self.next_ns = self.last_ns + period
 
 
 class Simulator(Component):
@@ -160,6 +191,8 @@ class Simulator(Component):
     collisions = Telemetry(int, doc="rock collisions so far")
     faults_active = Telemetry(int, doc="injected faults active now")
     messages_dropped = Telemetry(int, doc="sensor/vehicle messages dropped by injected faults")
+    motor_watchdog = Telemetry(bool, doc="the motor controllers' command watchdog holds the wheels (no command "
+                                         "for motor_command_timeout_s)")
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
@@ -176,16 +209,18 @@ class Simulator(Component):
         self._started = False
         self._pending: deque[_PendingFrame] = deque()
         self._render_pool: ThreadPoolExecutor | None = None
+        self._watchdog_tripped = False
 
     # -- setup -------------------------------------------------------------------------------------
 
     def setup(self, ctx: StepContext) -> None:
-        p = self.p
+        p = self.p = self._params(ctx)
         f = self.scenario.file
         streams = ctx.rng.spawn(7)
         self._rng_faults, self._rng_bus = streams[5], streams[6]
-        self.terrain = build_terrain(self.scenario, self.p.run_seed)
+        self.terrain = build_terrain(self.scenario, p.run_seed)
         self.rover = Rover(self.terrain, x=f.start.x, y=f.start.y, yaw=math.radians(f.start.yaw_deg),
+                           limits=DriveLimits(command_timeout_s=p.motor_command_timeout_s),
                            rng=streams[0], slip_noise=p.slip_noise)
         noise = ImuNoise() if p.imu_noise else ImuNoise(0, 0, 0, 0, 0, 0)
         self.imu_model = ImuModel(noise, streams[1])
@@ -219,11 +254,39 @@ class Simulator(Component):
         self._true_cum = 0.0
         self._last_progress_t = -math.inf
 
+    # -- parameters --------------------------------------------------------------------------------
+
+    @staticmethod
+    def _params(ctx: StepContext) -> SimParams:
+        p = ctx.params
+        assert isinstance(p, SimParams)
+        return p
+
+    def _take_params(self, ctx: StepContext, rover: Rover) -> None:
+        """Live parameters: a changed set (SET_PARAM) reaches the models before this step runs. The
+        restart-only ones (see SimParams) cannot change here: the framework refuses them."""
+        p = self._params(ctx)
+        if p is self.p:
+            return
+        self.p = p
+        if rover.limits.command_timeout_s != p.motor_command_timeout_s:
+            rover.limits = dataclasses.replace(rover.limits, command_timeout_s=p.motor_command_timeout_s)
+        rover.slip_noise = p.slip_noise
+        if any(c.exposure != p.exposure or c.shadows != p.shadows for c in self.cameras.values()):
+            self._wait_for_renders()
+            for camera in self.cameras.values():
+                camera.exposure, camera.shadows = p.exposure, p.shadows
+        self._truth_every.set_rate(p.truth_rate_hz)
+        self._mission_every.set_rate(p.mission_rate_hz)
+        self._calibration_every.set_rate(p.calibration_rate_hz)
+        self._tlm_every.set_rate(p.telemetry_rate_hz)
+
     # -- step --------------------------------------------------------------------------------------
 
     def step(self, ctx: StepContext) -> None:
         rover, terrain = self.rover, self.terrain
         assert rover is not None and terrain is not None
+        self._take_params(ctx, rover)
         first = not self._started
         if first:
             self._started = True
@@ -237,6 +300,7 @@ class Simulator(Component):
                 ctx.event(Severity.WARNING_HI, "rover_collision",
                           f"rover hit a {collision.rock_height:.2f} m rock at ({collision.rock_x:.2f}, "
                           f"{collision.rock_y:.2f})", **collision.to_dict())
+            self._report_watchdog(ctx, rover)
         self._publish_sensors(ctx, rover, terrain)
         self._release_delayed(ctx)
         self._publish_truth(ctx, rover)
@@ -247,6 +311,23 @@ class Simulator(Component):
             gated = self._gate(VEHICLE_TX, cmd)
             if isinstance(gated, LocomotionCommand):
                 rover.command(gated, rover.state.t)
+
+    def _report_watchdog(self, ctx: StepContext, rover: Rover) -> None:
+        """Say when the motor controllers' command watchdog starts and stops holding the wheels."""
+        tripped = rover.watchdog_tripped
+        if tripped == self._watchdog_tripped:
+            return
+        self._watchdog_tripped = tripped
+        timeout = rover.limits.command_timeout_s
+        if tripped:
+            ctx.event(Severity.WARNING_HI, "motor_watchdog_tripped",
+                      f"motor controllers: no locomotion command for {rover.command_age_s:.2f} s (watchdog "
+                      f"timeout {timeout:.2f} s): stopping the wheels, steering held",
+                      timeout_s=timeout, speed_m_s=round(rover.state.wheel_speed_m_s, 4))
+        else:
+            ctx.event(Severity.ACTIVITY_HI, "motor_watchdog_cleared",
+                      "motor controllers: locomotion commands arrive again; the watchdog releases the wheels",
+                      timeout_s=timeout)
 
     def _apply_fault_effects(self, ctx: StepContext, rover: Rover) -> None:
         inj = self.injector
@@ -459,6 +540,7 @@ class Simulator(Component):
             ctx.tlm(self.collisions, len(rover.collisions))
             ctx.tlm(self.faults_active, len(self.injector.active))
             ctx.tlm(self.messages_dropped, self.dropped)
+            ctx.tlm(self.motor_watchdog, rover.watchdog_tripped)
 
     def _goal_distance(self, rover: Rover) -> float:
         goal = self.scenario.file.goal

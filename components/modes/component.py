@@ -6,7 +6,12 @@ change and each `functions_period_s`. The mode changes only by command (`modes.S
 refused with the unmet precondition named: a designated target for science_target_reaching, a goal for
 long_range_traverse, and no change while FDIR holds the rover (stop_requested on `/fdir/response`).
 Navigation follows FDIR: "of_only" while its winning response says so (stereo camera failure), back to
-"stereo" when that clears, each switch a ModeChange whose cause quotes FDIR. Rate group: ctrl (10 Hz).
+"stereo" when that clears, each switch a ModeChange whose cause quotes FDIR (FDIR itself never names a
+navigation whose components are failed or hung, see `fdir.engine`). Rate group: ctrl (10 Hz).
+
+Parameters are live: a changed `goal` or `target` (SET_PARAM) replaces the designation and is published
+at once, a changed `functions_period_s` reschedules the next `/fsw/functions`; `initial_mode` is
+restart-only (it is the mode at start).
 """
 
 from __future__ import annotations
@@ -24,14 +29,14 @@ from fsw.msgs.core import Severity
 from fsw.msgs.fdir import FdirResponse
 from fsw.msgs.foxglove import Time
 from fsw.msgs.mission import ModeChange
-from fsw.params import Params
+from fsw.params import RESTART_ONLY, Params
 
 
 class ModesParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """`initial_mode`; the operator's designations `goal` = (x, y, tolerance_m) and `target` = (x, y)
     in the world frame (None = not designated); `functions_period_s` between `/fsw/functions` repeats."""
 
-    initial_mode: ModeName = "direct_control"
+    initial_mode: Annotated[ModeName, RESTART_ONLY] = "direct_control"
     goal: tuple[float, float, float] | None = None
     target: tuple[float, float] | None = None
     functions_period_s: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 1.0
@@ -82,9 +87,11 @@ class ModeManager(Component):
         self.change_count = 0
         self.started = False
         self.next_functions_t = math.inf
+        self.last_functions_t = -math.inf
         self.fdir_stop = ""
 
     def step(self, ctx: StepContext) -> None:
+        self._take_params(ctx)
         if not self.started:
             self.started = True
             self._publish(ctx, previous="", cause="initial mode (parameter initial_mode)")
@@ -94,6 +101,23 @@ class ModeManager(Component):
         ctx.tlm(self.current, self.current_mode)
         ctx.tlm(self.navigation, self.current_navigation)
         ctx.tlm(self.changes, self.change_count)
+
+    def _take_params(self, ctx: StepContext) -> None:
+        """Live parameters: apply a set changed by SET_PARAM before this step runs."""
+        p = ctx.params
+        assert isinstance(p, ModesParams)
+        old, self.p = self.p, p
+        if p is old:
+            return
+        designations = p.goal != old.goal or p.target != old.target
+        if p.goal != old.goal:
+            self.goal = p.goal
+        if p.target != old.target:
+            self.target = p.target
+        if p.functions_period_s != old.functions_period_s and self.started:
+            self.next_functions_t = self.last_functions_t + p.functions_period_s
+        if designations and self.started:
+            self._publish_functions(ctx)
 
     def _follow_fdir(self, ctx: StepContext) -> None:
         """Track FDIR's hold (for the preconditions) and switch navigation as its response says."""
@@ -110,6 +134,9 @@ class ModeManager(Component):
         if wanted == "of_only":
             cause = (f"navigation of_only: FDIR {response.response} on {response.fault_kind or response.actionpoint}"
                      + (f" ({response.cause})" if response.cause else ""))
+        elif any(a.target == "degrade" for a in response.active):
+            cause = (f"navigation stereo: FDIR keeps stereo although a degrade is active; winning response "
+                     f"{response.response} ({response.actionpoint}: {response.cause})")
         else:
             cause = "navigation stereo: FDIR degrade response cleared"
         ctx.event(Severity.WARNING_HI if wanted == "of_only" else Severity.ACTIVITY_HI, "navigation_changed", cause,
@@ -126,6 +153,7 @@ class ModeManager(Component):
                                                navigation=self.current_navigation,
                                                functions=functions_of(self.current_mode), goal=self.goal,
                                                target=self.target))
+        self.last_functions_t = ctx.t
         self.next_functions_t = ctx.t + self.p.functions_period_s
 
     @command("SET_MODE", SetModeArgs)
