@@ -14,6 +14,7 @@ same standard, indexed MCAP that `mcap.writer.Writer` writes.
 
 from __future__ import annotations
 
+import errno
 import json
 import re
 import struct
@@ -30,6 +31,8 @@ import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
+    Attachment,
+    AttachmentIndex,
     Channel,
     Chunk,
     ChunkIndex,
@@ -111,20 +114,44 @@ class ChunkedMcapWriter:
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
         self._message_counts: dict[int, int] = {}
         self._message_count = 0
         self._start_ns = 0
         self._end_ns = 0
         self._chunk_count = 0
         self._offset = 0
+        self._committed = 0
+
+    @property
+    def committed_offset(self) -> int:
+        """End of the last complete unit written (header, metadata, or a chunk with its message indexes)."""
+        return self._committed
+
+    @property
+    def pending_messages(self) -> int:
+        """Messages in the chunk in progress (not yet in the file)."""
+        return self._chunk_messages
 
     def _write(self, data: bytes) -> None:
-        self._stream.write(data)
+        """Write all of `data` (a raw stream may write part of it per call); OSError on failure."""
+        view = memoryview(data)
+        while view:
+            written = self._stream.write(view)
+            if written is None or written >= len(view):
+                break
+            if written <= 0:
+                raise OSError(errno.EIO, "the stream wrote nothing")
+            view = view[written:]
         self._offset += len(data)
+
+    def _commit(self) -> None:
+        self._committed = self._offset
 
     def start(self, profile: str = "", library: str = "") -> None:
         self._write(MCAP0_MAGIC)
         self._write_records(Header(profile, library))
+        self._commit()
 
     def _write_records(self, *records: Any) -> int:
         builder = RecordBuilder()
@@ -144,6 +171,7 @@ class ChunkedMcapWriter:
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         offset = self._offset
         length = self._write_records(Metadata(name=name, metadata=data))
+        self._commit()
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
@@ -178,64 +206,137 @@ class ChunkedMcapWriter:
         else:
             self._chunk_start_ns = self._chunk_end_ns = log_time
         self._chunk_messages += 1
-        self._message_counts[channel_id] = self._message_counts.get(channel_id, 0) + 1
         if len(chunk) > self._chunk_size:
             self._finish_chunk()
 
     def _finish_chunk(self) -> None:
-        """Write the chunk in progress and its message indexes (nothing while it holds no message)."""
+        """Write the chunk in progress and its message indexes (nothing while it holds no message). The
+        chunk counts (statistics, chunk index) only once both are written; on an OSError it stays pending."""
         if not self._chunk_messages:
             return
         raw = bytes(self._chunk)
         data = self._compress(raw) if self._compress is not None else raw
+        self.write_chunk(Chunk(compression=self._compression_name, data=data,
+                               message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
+                               uncompressed_crc=zlib.crc32(raw), uncompressed_size=len(raw)),
+                         self._chunk_index)
+        self._chunk = bytearray()
+        self._chunk_messages = 0
+        self._chunk_index = {}
+
+    def write_chunk(self, chunk: Chunk, message_index: dict[int, list[tuple[int, int]]]) -> None:
+        """Write a built chunk and its message indexes ((log time, offset in the uncompressed chunk) per
+        channel), then count it in the summary. `fsw recover` copies the chunks it keeps with this."""
         chunk_offset = self._offset
-        chunk_length = self._write_records(Chunk(
-            compression=self._compression_name, data=data, message_start_time=self._chunk_start_ns,
-            message_end_time=self._chunk_end_ns, uncompressed_crc=zlib.crc32(raw), uncompressed_size=len(raw)))
+        chunk_length = self._write_records(chunk)
         index_start = self._offset
         offsets: dict[int, int] = {}
         builder = RecordBuilder()
-        for channel_id, records in self._chunk_index.items():
+        for channel_id, records in message_index.items():
             offsets[channel_id] = index_start + builder.count
             MessageIndex(channel_id=channel_id, records=records).write(builder)
         index_data = builder.end()
         self._write(index_data)
+        self._commit()
+        counts = self._message_counts
+        messages = 0
+        for channel_id, records in message_index.items():
+            counts[channel_id] = counts.get(channel_id, 0) + len(records)
+            messages += len(records)
         self._chunk_indexes.append(ChunkIndex(
-            message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
+            message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
             chunk_start_offset=chunk_offset, chunk_length=chunk_length, message_index_offsets=offsets,
-            message_index_length=len(index_data), compression=self._compression_name, compressed_size=len(data),
-            uncompressed_size=len(raw)))
-        if self._message_count:
-            self._start_ns = min(self._start_ns, self._chunk_start_ns)
-            self._end_ns = max(self._end_ns, self._chunk_end_ns)
-        else:
-            self._start_ns, self._end_ns = self._chunk_start_ns, self._chunk_end_ns
-        self._message_count += self._chunk_messages
+            message_index_length=len(index_data), compression=chunk.compression,
+            compressed_size=len(chunk.data), uncompressed_size=chunk.uncompressed_size))
+        if messages:
+            if self._message_count:
+                self._start_ns = min(self._start_ns, chunk.message_start_time)
+                self._end_ns = max(self._end_ns, chunk.message_end_time)
+            else:
+                self._start_ns, self._end_ns = chunk.message_start_time, chunk.message_end_time
+        self._message_count += messages
         self._chunk_count += 1
-        self._chunk = bytearray()
-        self._chunk_messages = 0
-        self._chunk_index = {}
+
+    def add_schema_record(self, schema: Schema, *, write: bool) -> None:
+        """Add a schema with its own id to the summary; `write`: also into the data section, outside any
+        chunk (for `fsw recover`, when the chunk that held it was lost)."""
+        if write:
+            self._write_records(schema)
+            self._commit()
+        self._schemas.append(schema)
+
+    def add_channel_record(self, channel: Channel, *, write: bool) -> None:
+        """Add a channel with its own id to the summary (see `add_schema_record`)."""
+        if write:
+            self._write_records(channel)
+            self._commit()
+        self._channels.append(channel)
+
+    def add_attachment(self, attachment: Attachment) -> None:
+        """Write an attachment record (with its CRC) and index it."""
+        offset = self._offset
+        length = self._write_records(attachment)
+        self._commit()
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=length, log_time=attachment.log_time, create_time=attachment.create_time,
+            data_size=len(attachment.data), name=attachment.name, media_type=attachment.media_type))
 
     def flush(self) -> None:
         """Finish the chunk in progress and flush the stream."""
         self._finish_chunk()
         self._stream.flush()
 
+    def discard_pending(self) -> int:
+        """Drop the chunk in progress (after a failed write); returns how many messages it held."""
+        dropped = self._chunk_messages
+        self._chunk = bytearray()
+        self._chunk_messages = 0
+        self._chunk_index = {}
+        return dropped
+
+    def rollback(self) -> bool:
+        """Cut the stream back to the last complete unit (a failed write may have left part of a record);
+        False when the stream cannot be cut (not seekable, or the cut itself failed)."""
+        try:
+            if not self._stream.seekable():
+                return False
+            self._stream.seek(self._committed)
+            self._stream.truncate(self._committed)
+        except (OSError, ValueError):
+            return False
+        self._offset = self._committed
+        return True
+
+    @property
+    def chunk_count(self) -> int:
+        """Chunks written completely (with their message indexes)."""
+        return self._chunk_count
+
+    @property
+    def message_count(self) -> int:
+        """Messages in the chunks written completely."""
+        return self._message_count
+
     def finish(self) -> None:
         """Write the last chunk, the summary and the footer (the stream is left open)."""
         self._finish_chunk()
+        self.write_summary()
+
+    def write_summary(self) -> None:
+        """Write data end, the summary of the complete chunks, the footer and the closing magic."""
         self._write_records(DataEnd(0))
         summary_start = self._offset
         builder = RecordBuilder()
         groups: list[SummaryOffset] = []
         statistics = Statistics(
-            attachment_count=0, channel_count=len(self._channels), channel_message_counts=self._message_counts,
-            chunk_count=self._chunk_count, message_count=self._message_count, message_end_time=self._end_ns,
-            message_start_time=self._start_ns, metadata_count=len(self._metadata_indexes),
-            schema_count=len(self._schemas))
+            attachment_count=len(self._attachment_indexes), channel_count=len(self._channels),
+            channel_message_counts=self._message_counts, chunk_count=self._chunk_count,
+            message_count=self._message_count, message_end_time=self._end_ns, message_start_time=self._start_ns,
+            metadata_count=len(self._metadata_indexes), schema_count=len(self._schemas))
         for opcode, records in ((Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
                                 (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
-                                (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, self._metadata_indexes)):
+                                (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
+                                (Opcode.METADATA_INDEX, self._metadata_indexes)):
             group_start = builder.count
             for record in records:
                 record.write(builder)
@@ -255,23 +356,37 @@ class ChunkedMcapWriter:
 
 
 class McapRecorder:
-    """Taps a bus and logs each message with its header stamp as log time."""
+    """Taps a bus and logs each message with its header stamp as log time.
+
+    The recorder owns its errors and never raises into `record()` (the publishing component). A message
+    it cannot encode or give a channel is lost: counted in `lost` and `errors[kind]` ("encode",
+    "channel"), with the first such error per kind in `error_details`. A failed write (OSError: ENOSPC,
+    EIO...) is fatal for the file: `failure` is set to one line naming the path and the OS error,
+    `on_failure(failure)` is called once, the messages of the chunk being written and every later message
+    are lost (kind "write"), and the file is cut back to its last complete chunk. Messages after `close()`
+    are lost too (kind "after_close"). `close()` then writes the summary if it fits, or leaves the file
+    recoverable (`fsw recover`) and says so in `failure`. Always `lost == sum(errors.values())`.
+    """
 
     def __init__(self, output: str | Path | IO[bytes], *, compression: str = "lz4", chunk_size: int = 1 << 20,
                  flush_interval_s: float = 1.0, exclude: list[str] | None = None,
-                 metadata: dict[str, str] | None = None, wall_clock: Callable[[], float] = time.monotonic) -> None:
+                 metadata: dict[str, str] | None = None, wall_clock: Callable[[], float] = time.monotonic,
+                 on_failure: Callable[[str], None] | None = None) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(f"recorder compression must be one of {', '.join(_COMPRESSION)}, got {compression!r}")
         self._file: IO[bytes] | None = None
         if isinstance(output, (str, Path)):
-            self._file = open(output, "wb")  # noqa: SIM115 (closed in close())
+            self.path = str(output)
+            # Unbuffered: a chunk is in the file (and survives a SIGKILL) once its write returns, and a
+            # write error belongs to the chunk being written, not to bytes buffered earlier.
+            self._file = open(output, "wb", buffering=0)  # noqa: SIM115 (closed in close())
             stream: IO[bytes] = self._file
         else:
+            name = getattr(output, "name", None)
+            self.path = name if isinstance(name, str) else f"<{type(output).__name__}>"
             stream = output
+        self._on_failure = on_failure
         self._writer = ChunkedMcapWriter(stream, chunk_size=chunk_size, compression=compression)
-        self._writer.start(profile="", library="rover-fsw")
-        if metadata:
-            self._writer.add_metadata("run", metadata)
         self._channels: dict[tuple[str, type], tuple[int, Encoder]] = {}
         self._by_topic: dict[str, tuple[type, int, Encoder]] = {}
         self._schemas: dict[type, int] = {}
@@ -282,37 +397,86 @@ class McapRecorder:
         self._last_flush = wall_clock()
         self.logged = 0
         self.skipped = 0
-        self.errors: dict[str, str] = {}
+        self.lost = 0
+        self.errors: dict[str, int] = {}
+        self.error_details: dict[str, str] = {}
+        self.failure: str | None = None
+        self.finalised = False
         self.closed = False
+        self._cut_back = True
+        try:
+            self._writer.start(profile="", library="rover-fsw")
+            if metadata:
+                self._writer.add_metadata("run", metadata)
+        except OSError as exc:
+            self._fail(exc)
 
     def record(self, topic: str, msg: Any) -> None:
-        """Bus tap: log one message (skipping excluded topics, counting encoding failures)."""
-        if self.closed:
+        """Bus tap: log one message (skipping excluded topics, counting every message it cannot write)."""
+        if self.closed or self.failure is not None:
+            self._lose("after_close" if self.closed else "write", 1, topic, "")
             return
-        typ = type(msg)
-        channel = self._by_topic.get(topic)
-        if channel is None or channel[0] is not typ:
-            if self._is_excluded(topic):
-                self.skipped += 1
-                return
-            channel = self._channel_for(topic, typ, msg)
-            if channel is None:
-                return
+        accepted = False
         try:
-            data = channel[2](msg)
-        except Exception as exc:
-            self.errors[topic] = f"{type(exc).__name__}: {exc}"
-            self.skipped += 1
+            typ = type(msg)
+            channel = self._by_topic.get(topic)
+            if channel is None or channel[0] is not typ:
+                if self._is_excluded(topic):
+                    self.skipped += 1
+                    return
+                channel = self._channel_for(topic, typ, msg)
+                if channel is None:
+                    return
+            try:
+                data = channel[2](msg)
+                header = msg.header
+                stamp = header.stamp_ns
+                sequence = header.seq & 0xFFFFFFFF
+            except Exception as exc:
+                self._lose("encode", 1, topic, f"{type(exc).__name__}: {exc}")
+                return
+            self.logged += 1
+            accepted = True
+            self._writer.add_message(channel[1], stamp, data, stamp, sequence)
+            if not self.logged & 0xFF:
+                now = self._wall()
+                if now - self._last_flush >= self._flush_interval:
+                    self._writer.flush()
+                    self._last_flush = now
+        except OSError as exc:
+            if not accepted:
+                self._lose("write", 1, topic, "")
+            self._fail(exc)
+
+    @property
+    def messages_in_file(self) -> int:
+        """Messages in complete chunks already written (the rest of `logged` is in the chunk in progress)."""
+        return self._writer.message_count
+
+    def _lose(self, kind: str, count: int, topic: str, detail: str) -> None:
+        """Count `count` messages lost for `kind`, keeping the first detail of each kind."""
+        self.lost += count
+        self.errors[kind] = self.errors.get(kind, 0) + count
+        if kind not in self.error_details and (detail or topic):
+            self.error_details[kind] = f"{topic}: {detail}" if detail else topic
+
+    def _fail(self, exc: OSError) -> None:
+        """The file failed: drop the chunk in progress, cut the file back to its last complete chunk, and
+        report once (`failure`, `on_failure`)."""
+        dropped = self._writer.discard_pending()
+        if dropped:
+            self.logged -= dropped
+            self._lose("write", dropped, "", "")
+        self._cut_back = self._cut_back and self._writer.rollback()
+        if self.failure is not None:
             return
-        header = msg.header
-        stamp = header.stamp_ns
-        self._writer.add_message(channel[1], stamp, data, stamp, header.seq & 0xFFFFFFFF)
-        self.logged += 1
-        if not self.logged & 0xFF:
-            now = self._wall()
-            if now - self._last_flush >= self._flush_interval:
-                self._writer.flush()
-                self._last_flush = now
+        self.failure = f"telemetry {self.path}: {_os_error_text(exc)}"
+        self.error_details.setdefault("write", self.failure)
+        if self._on_failure is not None:
+            try:
+                self._on_failure(self.failure)
+            except Exception as callback_exc:  # the recorder still must not raise into the publisher
+                self.error_details["on_failure"] = f"{type(callback_exc).__name__}: {callback_exc}"
 
     def _is_excluded(self, topic: str) -> bool:
         excluded = self._excluded_topics.get(topic)
@@ -322,14 +486,15 @@ class McapRecorder:
         return excluded
 
     def _channel_for(self, topic: str, typ: type, msg: Any) -> tuple[type, int, Encoder] | None:
-        """The channel of (topic, type), registered on first use; None (counted) if that fails."""
+        """The channel of (topic, type), registered on first use; None (counted lost) if that fails."""
         channel = self._channels.get((topic, typ))
         if channel is None:
             try:
-                channel = self._register(topic, typ, msg.header.source)
+                channel = self._register(topic, typ, getattr(getattr(msg, "header", None), "source", ""))
+            except OSError:
+                raise
             except Exception as exc:
-                self.errors[topic] = f"{type(exc).__name__}: {exc}"
-                self.skipped += 1
+                self._lose("channel", 1, topic, f"{type(exc).__name__}: {exc}")
                 return None
         entry = (typ, *channel)
         self._by_topic[topic] = entry
@@ -341,20 +506,61 @@ class McapRecorder:
         if schema_id is None:
             schema_id = self._writer.register_schema(layout.schema_name, layout.schema_encoding, layout.schema_data)
             self._schemas[typ] = schema_id
-        metadata = {"fsw_type": type_name(typ), "source": source,
+        metadata = {"fsw_type": type_name(typ), "source": source if isinstance(source, str) else "",
                     "nondeterministic": "true" if getattr(typ, "nondeterministic", False) else "false"}
         channel_id = self._writer.register_channel(topic, layout.message_encoding, schema_id, metadata)
         self._channels[(topic, typ)] = (channel_id, layout.encode)
         return channel_id, layout.encode
 
     def flush(self) -> None:
-        self._writer.flush()
+        """Write the chunk in progress (a failure is recorded, not raised)."""
+        if self.closed or self.failure is not None:
+            return
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            self._fail(exc)
 
     def close(self) -> None:
-        """Finish the file (summary and index). Safe to call twice."""
+        """Finish the file (last chunk, summary, index) as far as it can; never raises an OSError. Safe to
+        call twice. After a failure, the summary of the complete chunks is written if it fits; if not, the
+        file is left cut at its last complete chunk for `fsw recover`, and `failure` says which."""
         if self.closed:
             return
         self.closed = True
-        self._writer.finish()
+        if self.failure is None:
+            try:
+                self._writer.finish()
+                self.finalised = True
+            except OSError as exc:
+                self._fail(exc)
+        if not self.finalised and self._cut_back:
+            self._finish_after_failure()
+        elif not self.finalised:
+            self.failure = (f"{self.failure}; not finalised, and the file could not be cut back to its last "
+                            f"complete chunk: `fsw recover {self.path}` keeps the complete chunks")
         if self._file is not None:
-            self._file.close()
+            try:
+                self._file.close()
+            except OSError as exc:
+                self._fail(exc)
+
+    def _finish_after_failure(self) -> None:
+        """The file is cut at its last complete chunk: write the summary of what it holds, if it fits."""
+        kept = (f"{self._writer.message_count} messages in {self._writer.chunk_count} chunks kept, "
+                f"{self.lost} lost")
+        try:
+            self._writer.write_summary()
+            self.finalised = True
+            self.failure = f"{self.failure}; finalised with {kept}"
+        except OSError as exc:
+            self._writer.rollback()
+            self.failure = (f"{self.failure}; summary not written ({_os_error_text(exc)}): {kept}; the file "
+                            f"is recoverable with `fsw recover {self.path}`")
+
+
+def _os_error_text(exc: OSError) -> str:
+    """`[Errno 28] No space left on device`: the OS error without the file name (the caller names it)."""
+    if exc.errno is not None and exc.strerror:
+        return f"[Errno {exc.errno}] {exc.strerror}"
+    return f"{type(exc).__name__}: {exc}"
