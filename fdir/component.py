@@ -9,6 +9,8 @@ cause, the active set, the navigation to use) every step, for guidance to obey. 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Annotated
+
 import msgspec
 
 from fdir import config
@@ -23,17 +25,22 @@ from fsw.msgs.core import Event, HealthReport, Severity, TelemetryFrame
 from fsw.msgs.fdir import ActiveResponseInfo, FdirResponse
 from fsw.msgs.foxglove import Time
 from fsw.msgs.mission import FaultDetection, StopCommanded
-from fsw.params import Params
+from fsw.params import RESTART_ONLY, Params
+
+if TYPE_CHECKING:
+    from fsw.deployment import WiringGraph
 
 
 class FdirParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """`table`: a shipped table name (fdir/tables/<name>.toml) or a file path; `limits`: overrides of
     the table's [limits] (e.g. `{ max_tilt_deg = 30.0 }`); `states`: initial actionpoint states
-    (e.g. `{ can_stop = "passive" }` while the CAN gateway is not deployed)."""
+    (e.g. `{ can_stop = "passive" }` while the CAN gateway is not deployed). All three are restart-only:
+    the engine is built from them, and rebuilding it at run time would drop its latched responses
+    (change actionpoint states at run time with SET_STATE)."""
 
-    table: str = "default"
-    limits: dict[str, float] = {}
-    states: dict[str, str] = {}
+    table: Annotated[str, RESTART_ONLY] = "default"
+    limits: Annotated[dict[str, float], RESTART_ONLY] = {}
+    states: Annotated[dict[str, str], RESTART_ONLY] = {}
 
 
 class ClearArgs(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -70,6 +77,7 @@ class FdirManager(Component):
 
     rate_group = "ctrl"
     params_type = FdirParams
+    critical = True
 
     telemetry = Input(TelemetryFrame, depth=4096, overflow=Overflow.KEEP_ALL, required=False,
                       doc="fan-in of the /tlm/<component> topics the table binds to")
@@ -84,6 +92,16 @@ class FdirManager(Component):
     response_level = Telemetry(int, doc="winning response as a number, 0 (none) to 5 (safe_mode)")
     trips = Telemetry(int, doc="actionpoint trips since start or RESET_STATS")
     active_count = Telemetry(int, doc="number of latched responses")
+
+    @classmethod
+    def check_wiring(cls, name: str, params: Params, graph: WiringGraph) -> list[str]:
+        """The table loads, and every channel it names is declared telemetry of a deployed component
+        (with a type its threshold fits) whose `/tlm/<component>` reaches this manager."""
+        assert isinstance(params, FdirParams)
+        return config.wiring_errors(params.table, self_name=name, telemetry=graph.telemetry,
+                                    telemetry_topics=graph.connected(name, "telemetry"),
+                                    health_topics=graph.connected(name, "health"),
+                                    limits=params.limits, states=params.states)
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
@@ -174,7 +192,7 @@ class FdirManager(Component):
             timestamp=Time.from_ns(ctx.time_ns), response=level.label, level=int(level),
             actionpoint=winner.actionpoint if winner else "", fault_kind=winner.fault_kind if winner else "",
             cause=winner.cause if winner else "", stop_requested=level.stops_rover,
-            navigation="of_only" if any(e.target is Response.DEGRADE for e in active) else "stereo",
+            navigation=self.engine.navigation,
             active=[ActiveResponseInfo(actionpoint=e.actionpoint, fault_kind=e.fault_kind,
                                        response=e.effective.label, target=e.target.label,
                                        since_s=e.tripped_s, cause=e.cause) for e in active],

@@ -6,8 +6,10 @@ Every problem is refused with an error naming the file and the entry, e.g.
 Checked: TOML and field types, duplicate names, comparisons, persistence, NaN and out-of-range
 thresholds, unknown limits, expression syntax and unknown watchpoint names, responses, states, and —
 when the deployed components' telemetry declarations are given (`declared_channels`) — unknown
-channels and thresholds whose type does not fit the channel. Without them, channels cannot be checked:
-they are allowed and listed in `FdirTable.unchecked_channels`.
+channels (with the nearest declared names) and thresholds whose type does not fit the channel. Without
+them, channels cannot be checked: they are allowed and listed in `FdirTable.unchecked_channels`.
+A deployment checks them when it is loaded (`wiring_errors`, called by FdirManager.check_wiring), and
+that every channel's `/tlm/<component>` topic reaches FDIR.
 
 Besides the table's own entries, every table gets the built-in health watchpoints and actionpoints
 (names `health_*`, reserved) configured by its `[health]` section; see `fdir/tables/README.md`.
@@ -16,6 +18,8 @@ Besides the table's own entries, every table gets the built-in health watchpoint
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import functools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -129,6 +133,41 @@ def declared_channels(components: Mapping[str, type[Component]]) -> dict[str, Ch
     return found
 
 
+def wiring_errors(table: str | Path, *, self_name: str, telemetry: Mapping[str, type],
+                  telemetry_topics: Iterable[str], health_topics: Iterable[str],
+                  limits: Mapping[str, float] | None = None, states: Mapping[str, str] | None = None) -> list[str]:
+    """What is wrong with an FDIR manager named `self_name` in a deployment: its table does not load,
+    a channel is not declared by a deployed component (or has another type than the threshold), a
+    channel is FDIR's own (it ignores its own frames), a channel's `/tlm/<component>` topic is not among
+    `telemetry_topics` (connected to its telemetry input), or the health checks lack `/fsw/health` among
+    `health_topics`. `telemetry`: channel -> value type of every deployed component."""
+    try:
+        unchecked = load(table, limits=limits, states=states)
+    except FdirTableError as exc:
+        return [f"FDIR table: {exc}"]
+    own = sorted(c for c in unchecked.channels() if c.startswith(f"{self_name}."))
+    if own:
+        return [f"FDIR table {unchecked.source}: channels {', '.join(own)} are FDIR's own telemetry, which it "
+                f"does not monitor"]
+    declared = {c: ChannelInfo(t) for c, t in telemetry.items() if not c.startswith(f"{self_name}.")}
+    try:
+        checked = load(table, channels=declared, limits=limits, states=states)
+    except FdirTableError as exc:
+        return [f"FDIR table: {exc}"]
+    connected = set(telemetry_topics)
+    missing: dict[str, list[str]] = {}
+    for w in checked.watchpoints:
+        if w.channel not in HEALTH_CHANNELS and f"/tlm/{w.channel.partition('.')[0]}" not in connected:
+            missing.setdefault(f"/tlm/{w.channel.partition('.')[0]}", []).append(w.channel)
+    errors = [f"FDIR table {checked.source}: channels {', '.join(sorted(set(chs)))}: {topic} is not connected "
+              f"to {self_name}.telemetry, so they are never seen" for topic, chs in missing.items()]
+    uses_health = any(w.channel in HEALTH_CHANNELS for w in checked.watchpoints)
+    if uses_health and "/fsw/health" not in set(health_topics):
+        errors.append(f"FDIR table {checked.source}: its health checks need /fsw/health connected to "
+                      f"{self_name}.health")
+    return errors
+
+
 def table_path(name_or_path: str | Path) -> Path:
     """A shipped table by name (`default` -> fdir/tables/default.toml), or a file path as given."""
     text = str(name_or_path)
@@ -155,12 +194,19 @@ def loads(text: bytes | str, *, source: str = "<fdir table>",
     -> ChannelInfo) when a deployment is known; `limits`: overrides of the table's `[limits]`;
     `states`: initial state overrides, actionpoint name -> active/passive/disabled."""
     try:
-        spec = msgspec.toml.decode(text, type=TableFile)
+        spec = _decode(text.encode() if isinstance(text, str) else bytes(text))
     except msgspec.ValidationError as exc:
         raise FdirTableError(f"{source}: {exc}") from exc
     except msgspec.DecodeError as exc:
         raise FdirTableError(f"{source}: not valid TOML: {exc}") from exc
     return _Validator(source, spec, _channel_map(channels), limits or {}, states or {}).table()
+
+
+@functools.lru_cache(maxsize=16)
+def _decode(text: bytes) -> TableFile:
+    """The decoded table file, kept for the same text: a deployment load checks each FDIR manager's
+    table (twice), and parsing TOML is most of that cost. The validator only reads it."""
+    return msgspec.toml.decode(text, type=TableFile)
 
 
 def _channel_map(channels: Mapping[str, ChannelInfo] | Iterable[str] | None) -> dict[str, ChannelInfo] | None:
@@ -298,9 +344,11 @@ class _Validator:
             if known is None:
                 component = spec.channel.partition(".")[0]
                 same = sorted(c for c in self.channels if c.startswith(component + "."))
-                hint = f" ({component} declares: {', '.join(same)})" if same else \
-                    f" (no deployed component {component!r} declares telemetry)"
-                raise self.fail(where, f"channel {spec.channel!r} is not declared{hint}")
+                near = difflib.get_close_matches(spec.channel, list(self.channels), n=3, cutoff=0.6)
+                hint = f"{component} declares: {', '.join(same)}" if same else \
+                    f"no deployed component {component!r} declares telemetry"
+                hint += f"; nearest: {', '.join(near)}" if near else ""
+                raise self.fail(where, f"channel {spec.channel!r} is not declared ({hint})")
         assert known is not None
         want = _kind_of_type(known.value_type)
         have = threshold_kind(spec.threshold)

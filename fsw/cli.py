@@ -1,7 +1,9 @@
 """`fsw`: run scenarios and deployments, check files, replay and report telemetry, run campaigns.
 
-Exit codes: 0 done, 1 the run finished but failed its mission or checks, 2 bad input (file, option,
-parameter), 3 an internal error (one line on stderr; set FSW_DEBUG=1 for the traceback).
+Exit codes: 0 done (a run: passed its checks), 1 the run finished but failed its mission or checks
+(fsw.verdict: a collision, the goal missed, a component left FAILED, telemetry lost), 2 bad input (file,
+option, parameter), 3 an internal error (one line on stderr; set FSW_DEBUG=1 for the traceback), and
+128 + N for a run stopped by signal N (130 SIGINT, 143 SIGTERM, 129 SIGHUP; outputs still written).
 """
 
 from __future__ import annotations
@@ -87,6 +89,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    """Refuse (exit 2) what `fsw run` or `fsw node` would refuse or fail on: a scenario is checked with
+    the deployment it names, loaded with the scenario's parameters; a split deployment also as its
+    parts' processes would start it."""
     path = Path(args.file)
     if not path.exists():
         raise UsageError(f"{path}: no such file")
@@ -94,13 +99,38 @@ def cmd_check(args: argparse.Namespace) -> int:
         raise UsageError(f"{path}: not a file")
     if SCENARIO_TABLES & _top_level_keys(path):
         check_scenario: Callable[[Path], str] = _lazy("hil_sim.scenario", "check_file")
-        print(check_scenario(path))
+        line = check_scenario(path)
+        _check_scenario_deployment(path)
+        print(line)
         return EXIT_OK
     dep = deployment_mod.load(path)
+    _check_split(path, dep)
     n_conn = sum(len(t) for p in dep.plans for t in p.inputs.values())
     print(f"{path}: deployment {dep.spec.name!r} OK: {len(dep.plans)} components in "
           f"{len(dep.groups)} rate groups, {n_conn} connections")
     return EXIT_OK
+
+
+def _check_scenario_deployment(path: Path) -> None:
+    """The scenario's deployment loads with the parameters the scenario gives its components."""
+    prepare_run: Callable[[Path, int | None], Any] = _lazy("hil_sim.scenario", "prepare_run")
+    prepared = prepare_run(path.resolve(), None)
+    try:
+        dep = deployment_mod.load(prepared.deployment_path, overrides=prepared.overrides)
+    except deployment_mod.DeploymentError as exc:
+        raise UsageError(f"{path}: with this scenario's parameters: {exc}") from exc
+    _check_split(prepared.deployment_path, dep)
+
+
+def _check_split(path: Path, dep: deployment_mod.Deployment) -> None:
+    """What `fsw node` checks before its parts start: the zenoh bus, and CAN channels shared by parts."""
+    if not dep.spec.parts:
+        return
+    if dep.spec.bus.backend != "zenoh":
+        raise UsageError(f"{path}: bus.backend: a split deployment ([[parts]]) runs its parts over zenoh "
+                         f"(`fsw node`), not {dep.spec.bus.backend!r}")
+    shared_can_channels: Callable[[deployment_mod.Deployment], Any] = _lazy("fsw.node", "shared_can_channels")
+    shared_can_channels(dep)
 
 
 def _top_level_keys(path: Path) -> set[str]:
@@ -179,10 +209,15 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--no-progress", action="store_true")
     replay.set_defaults(func=_delegate("fsw.replay"))
 
-    report = sub.add_parser("report", help="summary, plots, HTML page and CSV from a recorded MCAP")
-    report.add_argument("file")
-    report.add_argument("--out", required=True)
+    report = sub.add_parser("report", help="interactive HTML report (one self-contained page), summary and CSV "
+                                           "from a recorded MCAP",
+                            description="Write DIR/index.html (verdict, trajectory, timeline, localisation, events, "
+                                        "camera at faults, timing, CAN; opens offline), DIR/summary.json and CSVs.")
+    report.add_argument("file", help="the run's telemetry.mcap (its summary.json beside it is used when present)")
+    report.add_argument("--out", required=True, metavar="DIR", help="output directory (created if needed)")
     report.add_argument("--csv", action="append", default=[], metavar="TOPIC", help="export a topic as CSV")
+    report.add_argument("--baseline", default=None, metavar="B.mcap",
+                        help="compare with another run: overlaid trajectories and errors, figures A vs B")
     report.set_defaults(func=_delegate("fsw.report"))
 
     campaign = sub.add_parser("campaign", help="fault-injection campaign: fault kinds x seeds, in parallel")
@@ -212,6 +247,17 @@ def build_parser() -> argparse.ArgumentParser:
     node.add_argument("--out", default=None)
     node.add_argument("--duration", type=float, default=None)
     node.set_defaults(func=_delegate("fsw.node"))
+
+    recover = sub.add_parser("recover", help="finalise an MCAP left unfinalised by a kill, a crash or a full disk",
+                             description="Read FILE record by record, keep every complete chunk whose CRC holds, "
+                                         "and write a finalised, indexed MCAP. Prints what was recovered and lost. "
+                                         "Exit 0 nothing lost, 1 something lost (reported by chunk and time "
+                                         "range), 2 bad input.")
+    recover.add_argument("file", metavar="FILE", help="the MCAP to recover (a finalised file is checked and copied)")
+    recover.add_argument("-o", "--output", default=None, metavar="OUT",
+                         help="where to write the finalised file (default: FILE with .recovered before its "
+                              "extension, next to it); never FILE itself")
+    recover.set_defaults(func=_delegate("fsw.recover"))
     return parser
 
 

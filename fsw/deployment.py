@@ -4,6 +4,22 @@ A TOML file is decoded into typed specs and checked completely before anything s
 component, a type mismatch on a connection, an unconnected required input or a bad parameter is an
 error naming the file and the entry (`fsw check FILE`).
 
+The whole graph is resolved: a connection written as a topic (`from = "/vehicle/imu"`) must name a
+topic some component publishes (its output port's message type), one the framework publishes
+(`/fsw/health`, `/fsw/events`, `/tlm/<component>`, ...), or one declared as coming from outside the
+deployment:
+
+```toml
+[[externals]]                     # e.g. a flight-only deployment fed by a simulator elsewhere
+topic = "/vehicle/imu"
+type = "ImuSample"                # a message type in fsw.msgs, or its qualified name module.Class
+```
+
+and its type must fit the input port. A misspelling is refused with the nearest names. Then each
+component checks its own wiring (`Component.check_wiring`, e.g. FDIR resolves its table's channels
+against the declared telemetry). Numbers are finite everywhere, part names are identifiers, and a
+split deployment has exactly one clock leader that runs components.
+
 A file may `extends = "other.toml"` (a path relative to it): it is that file with its own top-level
 keys in place of the other's, and its `[params.<component>]` tables merged over the parameters of the
 components it inherits, so a variant (a split over processes, another CAN interface) states only
@@ -12,9 +28,14 @@ what differs. What runs, and what a run records, is the merged deployment.
 
 from __future__ import annotations
 
+import difflib
+import functools
+import importlib
 import math
+import pkgutil
 import re
 import tomllib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -22,11 +43,16 @@ from typing import Annotated, Any
 import msgspec
 import tomli_w
 
+import fsw.msgs
 from bus import BACKENDS
 from fsw import registry
 from fsw.component import Component
+from fsw.context import EVENTS_TOPIC
+from fsw.messages import Message
+from fsw.msgs.core import Command, CommandResponse, Event, GroupTiming, HealthReport, TelemetryFrame
+from fsw.msgs.mission import StopCommanded
 from fsw.params import ParameterError, Params, load_params
-from fsw.scheduler import RateGroupSpec, RestartPolicy
+from fsw.scheduler import COMMAND_TOPIC, HEALTH_TOPIC, RESPONSE_TOPIC, TIMING_TOPIC, RateGroupSpec, RestartPolicy
 
 
 class DeploymentError(ValueError):
@@ -38,6 +64,28 @@ RECORDER_COMPRESSIONS = ("lz4", "zstd", "none")
 
 Positive = Annotated[float, msgspec.Meta(gt=0)]
 PositiveInt = Annotated[int, msgspec.Meta(gt=0)]
+
+MAX_DURATION_S = 1e7
+"""Longest run (116 days): simulated time is int64 nanoseconds, and a run is a traverse, not a mission."""
+MAX_BASE_RATE_HZ = 10_000.0
+"""Fastest base tick (100 us): the scheduler steps in Python, so anything faster is no real rate."""
+MAX_CHUNK_SIZE = 1 << 30
+"""Largest MCAP chunk the recorder buffers in memory (1 GiB)."""
+
+FRAMEWORK_TOPICS: dict[str, type[Message]] = {
+    HEALTH_TOPIC: HealthReport,
+    TIMING_TOPIC: GroupTiming,
+    EVENTS_TOPIC: Event,
+    COMMAND_TOPIC: Command,
+    RESPONSE_TOPIC: CommandResponse,
+    "/fsw/stops": StopCommanded,
+}
+"""Topics the framework itself publishes (the scheduler, the command path, events, safe stops), besides
+`/tlm/<component>` (a TelemetryFrame for each component that declares telemetry)."""
+
+IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+PLAIN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+\-]*")
+"""A deployment name: it names output folders (runs/<name>-<seed>), so no separators, no leading dot."""
 
 
 class RateGroupEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -59,6 +107,8 @@ class ComponentEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     outputs: dict[str, str] = {}
     restart: RestartEntry = RestartEntry()
     part: str = ""
+    critical: bool | None = None
+    """Safe-stop the rover when this component hangs or stays FAILED (None: as its type says; FDIR is)."""
 
 
 class ConnectionEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, rename={"src": "from"}):
@@ -90,6 +140,15 @@ class SecurityEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     keys_file: str = ""
 
 
+class ExternalEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A topic that comes from outside this deployment, with its message type (a name in fsw.msgs, or
+    `module.Class`)."""
+
+    topic: str
+    type: str
+    doc: str = ""
+
+
 class PartEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str
     components: list[str] = []
@@ -108,6 +167,7 @@ class DeploymentFile(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     recorder: RecorderEntry = RecorderEntry()
     components: list[ComponentEntry] = []
     connections: list[ConnectionEntry] = []
+    externals: list[ExternalEntry] = []
     parts: list[PartEntry] = []
     security: SecurityEntry = SecurityEntry()
 
@@ -123,13 +183,29 @@ class ComponentPlan:
     inputs: dict[str, list[str]] = field(default_factory=dict)
     outputs: dict[str, str] = field(default_factory=dict)
 
-    def build(self) -> Component:
-        return self.cls(self.entry.name, self.params)
+    def build(self, params: Params | None = None) -> Component:
+        """A new instance, with the deployment's parameters or (on a restart) the live ones."""
+        return self.cls(self.entry.name, self.params if params is None else params)
 
     @property
     def restart(self) -> RestartPolicy:
         r = self.entry.restart
-        return RestartPolicy(r.mode, r.max_restarts, r.delay_s)
+        return RestartPolicy(r.mode, r.max_restarts, r.delay_s, self.entry.critical)
+
+
+@dataclass(frozen=True)
+class WiringGraph:
+    """What a deployment publishes and declares, given to each component's `check_wiring`: every topic
+    with its message type, every declared telemetry channel (`<component>.<name>`) with its value type,
+    and the topics connected to each component's inputs."""
+
+    topics: Mapping[str, type[Message]]
+    telemetry: Mapping[str, type]
+    inputs: Mapping[str, Mapping[str, list[str]]]
+
+    def connected(self, component: str, port: str) -> tuple[str, ...]:
+        """The topics connected to `component.port` (empty when it is not connected)."""
+        return tuple(self.inputs.get(component, {}).get(port, ()))
 
 
 @dataclass
@@ -186,6 +262,10 @@ def loads(text: bytes | str, *, source: str = "<deployment>", overrides: dict[st
         spec = msgspec.convert(table, type=DeploymentFile)
     except msgspec.ValidationError as exc:
         raise DeploymentError(f"{source}: {_entry_error(str(exc), table)}") from exc
+    _validate_settings(spec, source)
+    _refuse_non_finite(table, source, "")
+    for component, values in (overrides or {}).items():
+        _refuse_non_finite(values, source, f"parameter override {component}.")
     dep = validate(spec, source=source, overrides=overrides)
     dep.text = raw
     return dep
@@ -210,6 +290,31 @@ def _entry_error(text: str, table: dict[str, Any]) -> str:
     if isinstance(value, dict):
         return f"{key}: {reason}"
     return f"{key}: {reason} ({value!r})" if ", got `" in reason else f"{key}: {reason}, got {value!r}"
+
+
+def non_finite(value: Any, key: str = "") -> tuple[str, float] | None:
+    """The first NaN or infinity in a TOML value (tables and arrays searched in order) as (key, value),
+    e.g. `("start.yaw_deg", nan)`; None when every number is finite. TOML has `nan` and `inf`, and no
+    setting of this project means anything with them."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return key, value
+    items: Iterable[tuple[str, Any]] = ()
+    if isinstance(value, dict):
+        items = ((f"{key}.{k}" if key else str(k), v) for k, v in value.items())
+    elif isinstance(value, list | tuple):
+        items = ((f"{key}[{i}]", v) for i, v in enumerate(value))
+    for sub_key, sub_value in items:
+        found = non_finite(sub_value, sub_key)
+        if found is not None:
+            return found
+    return None
+
+
+def _refuse_non_finite(value: Any, source: str, prefix: str) -> None:
+    found = non_finite(value)
+    if found is not None:
+        key, number = found
+        raise DeploymentError(f"{source}: {prefix}{key}: must be a finite number, got {number}")
 
 
 def _read(path: Path, *, source: str) -> str:
@@ -266,6 +371,9 @@ def _extended(table: dict[str, Any], *, source: str, path: Path | None,
 def validate(spec: DeploymentFile, *, source: str,
              overrides: dict[str, dict[str, Any]] | None = None) -> Deployment:
     """Every check that can be made before anything runs."""
+    if not PLAIN_NAME.fullmatch(spec.name):
+        raise DeploymentError(f"{source}: name: {spec.name!r} is not a plain name (letters, digits, _ . + -, "
+                              f"not starting with a dot): it names output folders")
     _validate_settings(spec, source)
     groups = _validate_groups(spec, source)
     plans: dict[str, ComponentPlan] = {}
@@ -273,7 +381,7 @@ def validate(spec: DeploymentFile, *, source: str,
         where = f"{source}: components[{i}] ({entry.name!r})"
         if entry.name in plans or entry.name == "fsw":
             raise DeploymentError(f"{where}: component name used twice (or reserved)")
-        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", entry.name):
+        if not IDENTIFIER.fullmatch(entry.name):
             raise DeploymentError(f"{where}: component names are identifiers (letters, digits, _)")
         try:
             cls = registry.resolve(entry.type)
@@ -303,25 +411,121 @@ def validate(spec: DeploymentFile, *, source: str,
         except ValueError as exc:
             raise DeploymentError(f"{where}: restart: {exc}") from exc
         plans[entry.name] = ComponentPlan(entry, cls, params, group, {}, outputs)
-    _validate_connections(spec, plans, source)
+    topics = _published_topics(spec, plans, source)
+    _validate_connections(spec, plans, topics, source)
     for plan in plans.values():
         for in_name, in_port in plan.cls.inputs().items():
             if in_port.required and in_name not in plan.inputs:
                 raise DeploymentError(f"{source}: component {plan.entry.name!r}: required input {in_name!r} "
                                       f"({in_port.msg_type.__name__}) is not connected")
     _validate_parts(spec, plans, source)
+    _validate_wiring(spec, plans, topics, source)
     return Deployment(source, spec, groups, list(plans.values()), overrides=dict(overrides or {}))
+
+
+def nearest(name: str, known: Iterable[str]) -> str:
+    """` (nearest: a, b)` for a misspelt name, or `` when nothing is close."""
+    near = difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
+    return f" (nearest: {', '.join(near)})" if near else ""
+
+
+@dataclass(frozen=True)
+class _Source:
+    """Who publishes a topic, and with which message type."""
+
+    msg_type: type[Message]
+    origin: str
+
+
+def _published_topics(spec: DeploymentFile, plans: dict[str, ComponentPlan], source: str) -> dict[str, _Source]:
+    """Every topic of the deployment: the framework's, each component's outputs and `/tlm/<component>`,
+    and the declared externals; one message type per topic."""
+    topics = {topic: _Source(t, "the framework") for topic, t in FRAMEWORK_TOPICS.items()}
+
+    def add(topic: str, found: _Source, where: str) -> None:
+        known = topics.get(topic)
+        if known is not None and known.msg_type is not found.msg_type:
+            raise DeploymentError(f"{where}: topic {topic!r} is published as {known.msg_type.__name__} by "
+                                  f"{known.origin} and as {found.msg_type.__name__} by {found.origin}")
+        topics.setdefault(topic, found)
+
+    for i, (name, plan) in enumerate(plans.items()):
+        where = f"{source}: components[{i}] ({name!r})"
+        for port_name, port in plan.cls.outputs().items():
+            add(plan.outputs[port_name], _Source(port.msg_type, f"{name}.{port_name}"), where)
+        if plan.cls.telemetry_channels():
+            add(f"/tlm/{name}", _Source(TelemetryFrame, f"the framework (telemetry of {name})"), where)
+    for i, ext in enumerate(spec.externals):
+        where = f"{source}: externals[{i}] ({ext.topic!r})"
+        if not _TOPIC.match(ext.topic):
+            raise DeploymentError(f"{where}: topic: bad topic {ext.topic!r}")
+        msg_type = _message_type(ext.type, where)
+        if ext.topic in topics:
+            raise DeploymentError(f"{where}: {ext.topic!r} is published in this deployment by "
+                                  f"{topics[ext.topic].origin}: it is not external")
+        topics[ext.topic] = _Source(msg_type, f"outside the deployment (externals[{i}])")
+    return topics
+
+
+@functools.cache
+def _shipped_message_types() -> dict[str, type[Message]]:
+    """Every message type defined in the fsw.msgs package, by class name."""
+    found: dict[str, type[Message]] = {}
+    for info in pkgutil.iter_modules(fsw.msgs.__path__):
+        module = importlib.import_module(f"fsw.msgs.{info.name}")
+        for attr, value in vars(module).items():
+            if isinstance(value, type) and issubclass(value, Message) and value.__module__ == module.__name__:
+                found.setdefault(attr, value)
+    return found
+
+
+def _message_type(name: str, where: str) -> type[Message]:
+    """A message type named in an `[[externals]]` entry: a class in fsw.msgs, or `module.Class`."""
+    shipped = _shipped_message_types()
+    if name in shipped:
+        return shipped[name]
+    module_name, _, attr = name.replace(":", ".").rpartition(".")
+    found: Any = None
+    if module_name and attr:
+        try:
+            found = getattr(importlib.import_module(module_name), attr, None)
+        except ImportError:
+            found = None
+    if not (isinstance(found, type) and issubclass(found, Message)):
+        raise DeploymentError(f"{where}: type: {name!r} is not a message type (a class in fsw.msgs such as "
+                              f"ImuSample, or module.Class){nearest(attr or name, shipped)}")
+    return found
+
+
+def _validate_wiring(spec: DeploymentFile, plans: dict[str, ComponentPlan], topics: dict[str, _Source],
+                     source: str) -> None:
+    """Each component's own check of its wiring against the whole graph (Component.check_wiring)."""
+    graph = WiringGraph(
+        topics={topic: found.msg_type for topic, found in topics.items()},
+        telemetry={f"{name}.{attr}": decl.value_type for name, plan in plans.items()
+                   for attr, decl in plan.cls.telemetry_channels().items()},
+        inputs={name: plan.inputs for name, plan in plans.items()})
+    for i, (name, plan) in enumerate(plans.items()):
+        errors = plan.cls.check_wiring(name, plan.params, graph)
+        if errors:
+            raise DeploymentError(f"{source}: components[{i}] ({name!r}): " + "; ".join(errors))
 
 
 def _validate_settings(spec: DeploymentFile, source: str) -> None:
     """The run-wide settings the file's types cannot state: finite times (TOML has inf), a known bus
     backend and compression, exclude patterns that compile."""
-    times = {"duration_s": spec.duration_s, "scheduler.base_rate_hz": spec.scheduler.base_rate_hz,
-             "scheduler.health_period_s": spec.scheduler.health_period_s,
-             "recorder.flush_interval_s": spec.recorder.flush_interval_s}
-    for key, value in times.items():
+    times = {"duration_s": (spec.duration_s, MAX_DURATION_S),
+             "scheduler.base_rate_hz": (spec.scheduler.base_rate_hz, MAX_BASE_RATE_HZ),
+             "scheduler.health_period_s": (spec.scheduler.health_period_s, MAX_DURATION_S),
+             "recorder.flush_interval_s": (spec.recorder.flush_interval_s, MAX_DURATION_S)}
+    for key, (value, most) in times.items():
         if not (math.isfinite(value) and value > 0):
             raise DeploymentError(f"{source}: {key}: must be a finite number > 0, got {value}")
+        if value > most:
+            raise DeploymentError(f"{source}: {key}: must be at most {most:g}, got {value}")
+    if spec.recorder.chunk_size > MAX_CHUNK_SIZE:
+        raise DeploymentError(f"{source}: recorder.chunk_size: at most {MAX_CHUNK_SIZE} bytes (chunks are "
+                              f"buffered in memory), got {spec.recorder.chunk_size}")
     if spec.bus.backend not in BACKENDS:
         raise DeploymentError(f"{source}: bus.backend: unknown bus backend {spec.bus.backend!r} "
                               f"(known: {', '.join(sorted(BACKENDS))})")
@@ -353,51 +557,81 @@ def _validate_groups(spec: DeploymentFile, source: str) -> list[RateGroupSpec]:
     return groups
 
 
-def _validate_connections(spec: DeploymentFile, plans: dict[str, ComponentPlan], source: str) -> None:
+def _validate_connections(spec: DeploymentFile, plans: dict[str, ComponentPlan], topics: dict[str, _Source],
+                          source: str) -> None:
+    """Each connection resolved to what publishes it (a component's output, the framework or a declared
+    external) and type-checked against the input it feeds."""
     for i, conn in enumerate(spec.connections):
         where = f"{source}: connections[{i}] ({conn.src} -> {conn.to})"
         dst_comp, _, dst_port = conn.to.partition(".")
         dst = plans.get(dst_comp)
         if dst is None:
-            raise DeploymentError(f"{where}: unknown component {dst_comp!r}")
+            raise DeploymentError(f"{where}: to: unknown component {dst_comp!r}{nearest(dst_comp, plans)}")
         dst_decl = dst.cls.inputs().get(dst_port)
         if dst_decl is None:
-            raise DeploymentError(f"{where}: {dst_comp} ({dst.entry.type}) has no input {dst_port!r} "
+            raise DeploymentError(f"{where}: to: {dst_comp} ({dst.entry.type}) has no input {dst_port!r} "
                                   f"(inputs: {', '.join(dst.cls.inputs()) or 'none'})")
         if conn.src.startswith("/"):
-            if not _TOPIC.match(conn.src):
-                raise DeploymentError(f"{where}: bad topic {conn.src!r}")
             topic = conn.src
+            if not _TOPIC.match(topic):
+                raise DeploymentError(f"{where}: from: bad topic {topic!r}")
+            found = topics.get(topic)
+            if found is None:
+                raise DeploymentError(f"{where}: from: nothing in this deployment publishes {topic!r}, and it "
+                                      f"is not declared in [[externals]]{nearest(topic, topics)}")
+            sender = f"{topic} (from {found.origin})"
         else:
             src_comp, _, src_port = conn.src.partition(".")
             src = plans.get(src_comp)
             if src is None:
-                raise DeploymentError(f"{where}: unknown component {src_comp!r}")
+                raise DeploymentError(f"{where}: from: unknown component {src_comp!r}{nearest(src_comp, plans)}")
             src_decl = src.cls.outputs().get(src_port)
             if src_decl is None:
-                raise DeploymentError(f"{where}: {src_comp} ({src.entry.type}) has no output {src_port!r} "
+                raise DeploymentError(f"{where}: from: {src_comp} ({src.entry.type}) has no output {src_port!r} "
                                       f"(outputs: {', '.join(src.cls.outputs()) or 'none'})")
-            if not issubclass(src_decl.msg_type, dst_decl.msg_type):
-                raise DeploymentError(f"{where}: type mismatch: {src_comp}.{src_port} sends "
-                                      f"{src_decl.msg_type.__name__}, {dst_comp}.{dst_port} takes "
-                                      f"{dst_decl.msg_type.__name__}")
             topic = src.outputs[src_port]
-        topics = dst.inputs.setdefault(dst_port, [])
-        if topic in topics:
+            found = _Source(src_decl.msg_type, conn.src)
+            sender = conn.src
+        if not issubclass(found.msg_type, dst_decl.msg_type):
+            raise DeploymentError(f"{where}: type mismatch: {sender} sends {found.msg_type.__name__}, "
+                                  f"{dst_comp}.{dst_port} takes {dst_decl.msg_type.__name__}")
+        connected = dst.inputs.setdefault(dst_port, [])
+        if topic in connected:
             raise DeploymentError(f"{where}: connected twice")
-        topics.append(topic)
+        connected.append(topic)
 
 
 def _validate_parts(spec: DeploymentFile, plans: dict[str, ComponentPlan], source: str) -> None:
+    """Parts of a split deployment: identifier names (they name processes, bus nodes and output folders),
+    each component in exactly one part, and exactly one clock leader, which steps components."""
     placed: dict[str, str] = {}
+    names: set[str] = set()
     for i, part in enumerate(spec.parts):
+        where = f"{source}: parts[{i}] ({part.name!r})"
+        if not IDENTIFIER.fullmatch(part.name):
+            raise DeploymentError(f"{where}: name: part names are identifiers (letters, digits, _): they name "
+                                  f"processes and output folders, got {part.name!r}")
+        if part.name in names:
+            raise DeploymentError(f"{where}: name: part {part.name!r} declared twice")
+        names.add(part.name)
         for name in part.components:
             if name not in plans:
-                raise DeploymentError(f"{source}: parts[{i}] ({part.name!r}): unknown component {name!r}")
+                raise DeploymentError(f"{where}: unknown component {name!r}{nearest(name, plans)}")
             if name in placed:
-                raise DeploymentError(f"{source}: parts[{i}] ({part.name!r}): component {name!r} already in "
-                                      f"part {placed[name]!r}")
+                raise DeploymentError(f"{where}: component {name!r} already in part {placed[name]!r}")
             placed[name] = part.name
-    leaders = [p.name for p in spec.parts if p.clock_leader]
+    if not spec.parts:
+        return
+    leaders = [p for p in spec.parts if p.clock_leader]
     if len(leaders) > 1:
-        raise DeploymentError(f"{source}: parts: more than one clock_leader ({', '.join(leaders)})")
+        raise DeploymentError(f"{source}: parts: more than one clock_leader ({', '.join(p.name for p in leaders)})")
+    if not leaders:
+        raise DeploymentError(f"{source}: parts: no part is the clock_leader (set clock_leader = true on the "
+                              f"part that leads the lock-step clock, e.g. the simulator's)")
+    if not leaders[0].components:
+        raise DeploymentError(f"{source}: parts: the clock_leader {leaders[0].name!r} runs no components (a "
+                              f"part without components only records; the leader steps the clock)")
+    unplaced = [name for name in plans if name not in placed]
+    if unplaced:
+        raise DeploymentError(f"{source}: parts: components in no part, which no process would run: "
+                              f"{', '.join(unplaced)}")

@@ -7,6 +7,8 @@ the `rover_fsw.components` entry point group, or a deployment names them as `mod
 
 from __future__ import annotations
 
+import difflib
+import functools
 import importlib
 from importlib.metadata import entry_points
 
@@ -38,11 +40,18 @@ class UnknownComponentType(ValueError):
     """The deployment names a component type nobody registered."""
 
 
+@functools.cache
+def _plugin_types() -> tuple[tuple[str, str], ...]:
+    """The `rover_fsw.components` entry points, read once per process (reading the installed
+    distributions' metadata costs milliseconds, and every deployment load resolves each component)."""
+    return tuple((ep.name, ep.value) for ep in entry_points(group="rover_fsw.components"))
+
+
 def known_types() -> dict[str, str]:
     """Every registered component type name -> `module:Class`."""
     found = dict(BUILTIN_COMPONENTS)
-    for ep in entry_points(group="rover_fsw.components"):
-        found.setdefault(ep.name, ep.value)
+    for name, value in _plugin_types():
+        found.setdefault(name, value)
     return found
 
 
@@ -53,9 +62,12 @@ def register(type_name: str, target: str) -> None:
 
 def resolve(type_name: str) -> type[Component]:
     """The component class registered as `type_name` (or given directly as `module:Class`)."""
-    target = known_types().get(type_name) or (type_name if ":" in type_name else None)
+    known = known_types()
+    target = known.get(type_name) or (type_name if ":" in type_name else None)
     if target is None:
-        raise UnknownComponentType(f"unknown component type {type_name!r} (known: {', '.join(sorted(known_types()))})")
+        near = difflib.get_close_matches(type_name, known, n=3)
+        hint = f"nearest: {', '.join(near)}; " if near else ""
+        raise UnknownComponentType(f"unknown component type {type_name!r} ({hint}known: {', '.join(sorted(known))})")
     module_name, _, attr = target.partition(":")
     try:
         cls = getattr(importlib.import_module(module_name), attr)

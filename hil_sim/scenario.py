@@ -19,13 +19,18 @@ A scenario file (`hil_sim/scenarios/*.toml`) has these tables (only `[scenario]`
 
 Mode is one of the seed paper's operation modes (Table 1): direct_control, safeguarded,
 science_target_reaching, long_range_traverse. A bad file is refused with a ValueError naming the file,
-the key and the reason. `fsw` calls `list_scenarios`, `check_file` and `prepare_run`.
+the key, the value and the reason: among others, a non-finite number anywhere (TOML has `nan` and
+`inf`), a scenario name that is not a plain name (it names the output folder), and sizes beyond the
+physical bounds the terrain kernels hold (`hil_sim.terrain.MAX_*`). `fsw` calls `list_scenarios`,
+`check_file` and `prepare_run`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -33,8 +38,9 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 import fsw
+from fsw.deployment import non_finite
 from hil_sim.faults import Fault, FaultEntry, check_faults, located_message
-from hil_sim.terrain import Terrain, TerrainConfig
+from hil_sim.terrain import MAX_ROCK_DIAMETER_M, MAX_ROCK_HEIGHT_M, Terrain, TerrainConfig
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 DEPLOYMENTS_DIR = Path(fsw.__file__).parent / "deployments"
@@ -44,6 +50,10 @@ Mode = Literal["direct_control", "safeguarded", "science_target_reaching", "long
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Albedo = Annotated[float, msgspec.Meta(gt=0.0, le=1.0)]
+RockDiameter = Annotated[float, msgspec.Meta(gt=0.0, le=MAX_ROCK_DIAMETER_M)]
+RockHeight = Annotated[float, msgspec.Meta(gt=0.0, le=MAX_ROCK_HEIGHT_M)]
+PLAIN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+\-]*")
+"""A scenario name: it names the run's output folder (runs/<name>-<seed>), so no separators."""
 
 
 class _Table(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -62,8 +72,8 @@ class ScenarioHeader(_Table, frozen=True, kw_only=True, forbid_unknown_fields=Tr
 class RockEntry(_Table, frozen=True, kw_only=True, forbid_unknown_fields=True):
     x: float
     y: float
-    diameter_m: Positive
-    height_m: Positive
+    diameter_m: RockDiameter
+    height_m: RockHeight
     albedo: Albedo = 0.18
 
 
@@ -100,8 +110,8 @@ class PointEntry(_Table, frozen=True, kw_only=True, forbid_unknown_fields=True):
 class TargetEntry(_Table, frozen=True, kw_only=True, forbid_unknown_fields=True):
     x: float
     y: float
-    diameter_m: Positive = 0.5
-    height_m: Positive = 0.25
+    diameter_m: RockDiameter = 0.5
+    height_m: RockHeight = 0.25
     albedo: Albedo = 0.55
 
 
@@ -195,7 +205,28 @@ def _terrain_config(world: WorldEntry) -> TerrainConfig:
     try:
         return msgspec.convert(world.terrain, TerrainConfig)
     except msgspec.ValidationError as exc:
-        raise ValueError(located_message(exc, "world.terrain")) from exc
+        raise ValueError(_with_value(located_message(exc, "world.terrain"), {"world": {"terrain": world.terrain}})
+                         ) from exc
+
+
+_STEP = re.compile(r"\.?([^.\[]+)|\[(\d+)\]")
+
+
+def _with_value(message: str, table: dict[str, Any]) -> str:
+    """A located message `key: reason` with the value found at `key` in the TOML table appended
+    (`, got 1e+19`), unless the reason already gives it."""
+    key, sep, reason = message.partition(": ")
+    if not sep or re.search(r"got [^`]", reason):
+        return message
+    value: Any = table
+    for name, index in _STEP.findall(key):
+        try:
+            value = value[int(index)] if index else value[name]
+        except (KeyError, IndexError, TypeError, ValueError):
+            return message
+    if isinstance(value, dict | list):
+        return message
+    return f"{message} ({value!r})" if "got `" in reason else f"{message}, got {value!r}"
 
 
 def _check_inside(terrain: TerrainConfig, key: str, x: float, y: float, margin: float) -> None:
@@ -220,11 +251,19 @@ def parse(text: bytes | str, path: Path) -> Scenario:
     """Decode and check scenario TOML; ValueError "<file>: <key>: <reason>" when it is refused."""
     try:
         try:
-            file = msgspec.toml.decode(text, type=ScenarioFile)
-        except msgspec.ValidationError as exc:
-            raise ValueError(located_message(exc)) from exc
-        except msgspec.DecodeError as exc:
+            table = tomllib.loads(text.decode() if isinstance(text, bytes) else text)
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"not valid TOML: {exc}") from exc
+        found = non_finite(table)
+        if found is not None:
+            raise ValueError(f"{found[0]}: must be a finite number, got {found[1]}")
+        try:
+            file = msgspec.convert(table, type=ScenarioFile)
+        except msgspec.ValidationError as exc:
+            raise ValueError(_with_value(located_message(exc), table)) from exc
+        if not PLAIN_NAME.fullmatch(file.scenario.name):
+            raise ValueError(f"scenario.name: {file.scenario.name!r} is not a plain name (letters, digits, "
+                             f"_ . + -, not starting with a dot): it names the output folder")
         terrain = _terrain_config(file.world)
         margin = 1.5
         _check_inside(terrain, "start", file.start.x, file.start.y, margin)

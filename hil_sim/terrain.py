@@ -41,6 +41,37 @@ _ROCK_X, _ROCK_Y, _ROCK_D, _ROCK_H, _ROCK_ANGLE, _ROCK_ASPECT = 0, 1, 2, 3, 4, 5
 _ROCK_A2, _ROCK_P2, _ROCK_A3, _ROCK_P3, _ROCK_EXPONENT, _ROCK_ALBEDO = 6, 7, 8, 9, 10, 11
 _ROCK_PARAM_COUNT = 12
 
+# Physical bounds of the inputs. The numba kernels index the grid with int64 and do not bounds-check, so a
+# value beyond them is refused here rather than left to crash the process (a rock of diameter 1e19 made
+# the rasteriser write outside its arrays).
+MAX_ROCK_DIAMETER_M = 20.0
+"""Largest rock: Mars' largest mapped boulders are about this size; anything bigger is a hill."""
+MAX_ROCK_HEIGHT_M = 10.0
+"""Tallest rock above the ground."""
+MIN_ROCK_DIAMETER_M = 0.02
+"""Smallest generated rock: the rock count grows as 1 / rock_min_diameter_m."""
+MAX_COORDINATE_M = 1e5
+"""Terrain centres and features lie within 100 km of the site origin (float32 heights keep mm there)."""
+MAX_WAVELENGTH_M = 1e4
+"""Longest noise wavelength or patch scale (10 km; the octave count grows with its logarithm)."""
+MAX_AMPLITUDE_M = 100.0
+"""Largest relief or ridge amplitude (1-sigma height)."""
+MAX_RIPPLE_AMPLITUDE_M = 1.0
+"""Largest sand-ripple amplitude."""
+MAX_FEATURE_M = 1e3
+"""Largest hill radius and ramp length, width or top length."""
+MAX_DETAIL_SIZE_PX = 4096
+"""Largest albedo detail texture side (4096^2 float32 is 64 MiB)."""
+
+
+def _check_range(owner: str, values: dict[str, float], low: float, high: float, *, open_low: bool = False) -> None:
+    """Each value finite and in [low, high] (or (low, high] with `open_low`); ValueError naming it."""
+    for name, value in values.items():
+        inside = (value > low if open_low else value >= low) and value <= high
+        if not (math.isfinite(value) and inside):
+            bracket = "(" if open_low else "["
+            raise ValueError(f"{owner}.{name} must be a finite number in {bracket}{low:g}, {high:g}], got {value}")
+
 
 class SoilType(enum.IntEnum):
     """Terrain material under the wheels; values are the codes stored in `Terrain.soil`."""
@@ -71,6 +102,8 @@ class Hill:
     max_slope_deg: float
 
     def __post_init__(self) -> None:
+        _check_range("Hill", {"x_m": self.x_m, "y_m": self.y_m}, -MAX_COORDINATE_M, MAX_COORDINATE_M)
+        _check_range("Hill", {"radius_m": self.radius_m}, 0.0, MAX_FEATURE_M, open_low=True)
         if not self.radius_m > 0:
             raise ValueError(f"Hill.radius_m must be > 0, got {self.radius_m}")
         if not 0 < self.max_slope_deg < 60:
@@ -92,6 +125,11 @@ class Ramp:
     top_length_m: float = 5.0
 
     def __post_init__(self) -> None:
+        _check_range("Ramp", {"x_m": self.x_m, "y_m": self.y_m}, -MAX_COORDINATE_M, MAX_COORDINATE_M)
+        _check_range("Ramp", {"heading_deg": self.heading_deg}, -3600.0, 3600.0)
+        _check_range("Ramp", {"length_m": self.length_m, "width_m": self.width_m}, 0.0, MAX_FEATURE_M,
+                     open_low=True)
+        _check_range("Ramp", {"top_length_m": self.top_length_m}, 0.0, MAX_FEATURE_M)
         if not self.length_m > 0 or not self.width_m > 0:
             raise ValueError(f"Ramp length_m and width_m must be > 0, got {self.length_m}, {self.width_m}")
         if not 0 < self.slope_deg < 60:
@@ -188,8 +226,30 @@ class TerrainConfig:
         if cells > 40e6:
             raise ValueError(f"TerrainConfig gives {cells:.3g} grid vertices; the limit is 4e7")
         size = self.detail_size_px
-        if size < 16 or size & (size - 1):
-            raise ValueError(f"TerrainConfig.detail_size_px must be a power of two >= 16, got {size}")
+        if size < 16 or size & (size - 1) or size > MAX_DETAIL_SIZE_PX:
+            raise ValueError(f"TerrainConfig.detail_size_px must be a power of two in [16, {MAX_DETAIL_SIZE_PX}], "
+                             f"got {size}")
+        self._check_physical_bounds()
+
+    def _check_physical_bounds(self) -> None:
+        """The bounds the generation kernels can hold (see MAX_* above)."""
+        owner = "TerrainConfig"
+        _check_range(owner, {"center_x_m": self.center_x_m, "center_y_m": self.center_y_m},
+                     -MAX_COORDINATE_M, MAX_COORDINATE_M)
+        _check_range(owner, {"relief_wavelength_m": self.relief_wavelength_m,
+                             "ridge_wavelength_m": self.ridge_wavelength_m,
+                             "soil_patch_scale_m": self.soil_patch_scale_m,
+                             "sand_ripple_wavelength_m": self.sand_ripple_wavelength_m}, 0.0, MAX_WAVELENGTH_M,
+                     open_low=True)
+        _check_range(owner, {"relief_amplitude_m": self.relief_amplitude_m,
+                             "ridge_amplitude_m": self.ridge_amplitude_m}, 0.0, MAX_AMPLITUDE_M)
+        _check_range(owner, {"sand_ripple_amplitude_m": self.sand_ripple_amplitude_m}, 0.0, MAX_RIPPLE_AMPLITUDE_M)
+        _check_range(owner, {"rock_min_diameter_m": self.rock_min_diameter_m}, MIN_ROCK_DIAMETER_M,
+                     MAX_ROCK_DIAMETER_M)
+        _check_range(owner, {"rock_max_diameter_m": self.rock_max_diameter_m}, MIN_ROCK_DIAMETER_M,
+                     MAX_ROCK_DIAMETER_M)
+        _check_range(owner, {"rock_height_ratio": self.rock_height_ratio}, 0.0, 2.0, open_low=True)
+        _check_range(owner, {"detail_texel_m": self.detail_texel_m}, 1e-4, 1.0)
 
 
 def golombek_rapp_q(k: float) -> float:
@@ -798,8 +858,9 @@ class Terrain:
 
     def add_rock(self, x: float, y: float, diameter: float, height: float, *, albedo: float = 0.18) -> Rock:
         """Place a rock (a rounded dome) on the ground, e.g. an obstacle appearing in the path."""
-        if not diameter > 0 or not height > 0:
-            raise ValueError(f"add_rock: diameter and height must be > 0, got {diameter}, {height}")
+        if not 0 < diameter <= MAX_ROCK_DIAMETER_M or not 0 < height <= MAX_ROCK_HEIGHT_M:
+            raise ValueError(f"add_rock: diameter must be in (0, {MAX_ROCK_DIAMETER_M:g}] m and height in "
+                             f"(0, {MAX_ROCK_HEIGHT_M:g}] m, got {diameter}, {height}")
         if not self.contains(x, y):
             raise ValueError(f"add_rock: ({x}, {y}) is outside the terrain")
         if not 0 < albedo <= 1:

@@ -414,6 +414,12 @@ to = "rover_can.wheels_in"
 [[connections]]
 from = "/vehicle/locomotion_cmd"
 to = "fsw_can.locomotion_cmd_in"
+[[externals]]
+topic = "/sim/vehicle/wheels"
+type = "WheelEncoders"
+[[externals]]
+topic = "/vehicle/locomotion_cmd"
+type = "LocomotionCommand"
 """
     assert resolve("bus.can.gateway:CanGateway") is CanGateway
     system = System(loads(text, source="can-loop.toml"), record=False)
