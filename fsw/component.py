@@ -18,6 +18,7 @@ from fsw.params import NoParams, Params
 
 if TYPE_CHECKING:
     from fsw.context import StepContext
+    from fsw.deployment import WiringGraph
 
 M = TypeVar("M", bound=Message)
 
@@ -129,6 +130,9 @@ class Component:
     hardware: ClassVar[bool] = False
     """True for (simulated) hardware: re-simulation replays its recorded outputs instead of running it."""
     params_type: ClassVar[type[Params]] = NoParams
+    critical: ClassVar[bool] = False
+    """True for a component the rover must not move without (FDIR): when it stays FAILED after its restarts,
+    or hangs, the framework puts the rover in a safe stop. A deployment can mark others (`critical = true`)."""
 
     def __init__(self, name: str, params: Params) -> None:
         self.name = name
@@ -136,6 +140,17 @@ class Component:
 
     def setup(self, ctx: StepContext) -> None:
         """Called once before the first step (and after a restart)."""
+
+    def snapshot(self) -> msgspec.Struct | None:
+        """The state to resume from if this instance fails, taken by the framework after every step that
+        completed (None: nothing new to keep; the previous snapshot stays). It must share no mutable data
+        with the instance (copy arrays), because the instance goes on changing and the snapshot must not."""
+        return None
+
+    def restore(self, state: msgspec.Struct) -> None:
+        """Resume from `state`, the last snapshot of the instance that failed: called on the new instance
+        after an automatic restart, after `setup` and before its first step. Raise ValueError if `state`
+        cannot be used; the restart then goes on from scratch."""
 
     def step(self, ctx: StepContext) -> None:
         """One periodic update at the component's rate group."""
@@ -164,6 +179,15 @@ class Component:
             if isinstance(spec, CommandSpec):
                 found[spec.name] = spec
         return found
+
+    @classmethod
+    def check_wiring(cls, name: str, params: Params, graph: WiringGraph) -> list[str]:
+        """Problems with how instance `name` (with `params`) is wired into the whole deployment `graph`
+        (published topics and their types, declared telemetry channels, connected inputs), one message
+        each; called when a deployment is loaded, so what would fail silently at run time is refused.
+        The framework already checks ports and types; override this for what only the component knows
+        (e.g. FDIR: the telemetry channels its table names)."""
+        return []
 
 
 def _class_attrs(cls: type) -> dict[str, Any]:

@@ -95,6 +95,11 @@ class StepContext:
     def connected(self, port: Input[Any]) -> bool:
         return port.name in self._inputs
 
+    @property
+    def output_topics(self) -> dict[str, str]:
+        """Output port name -> the topic it publishes on (a copy)."""
+        return dict(self._output_topics)
+
     def emit(self, port: Output[M], msg: M) -> None:
         """Publish `msg` on the output's topic, stamped with this step's time and a sequence number."""
         topic = self._output_topics[port.name]
@@ -111,6 +116,11 @@ class StepContext:
             return
         if suppressed:
             message = f"{message} ({suppressed} similar events suppressed)"
+        self.event_unthrottled(severity, event_id, message, **args)
+
+    def event_unthrottled(self, severity: Severity, event_id: str, message: str, **args: Any) -> None:
+        """Report an event that must never be suppressed (the framework's reports of failed, hung and
+        critical components, each bounded by a restart limit). Components use `event`."""
         seq = self._seq.get("__events__", 0) + 1
         self._seq["__events__"] = seq
         ev = Event(header=Header(seq=seq, stamp_ns=self.time_ns, source=self.name),

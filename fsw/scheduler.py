@@ -8,6 +8,22 @@ With the simulated clock an overrun is judged on *modelled* cost (zero, unless a
 the test port makes a step hang or run slow), so runs stay bit-for-bit deterministic; with the
 real-time clock it is judged on measured wall time. Exceptions in a component are isolated: the
 component is marked FAILED, the others run on, and it is restarted by its policy up to a limit.
+
+Restarts are warm: after every step that completed, the framework keeps the component's `snapshot()`,
+and the new instance is `restore()`d from it, so a stateful component (the localiser) resumes from its
+last good state, neither from the in-memory state that failed nor from scratch. A restored state that
+fails again before one good step is dropped, and the next restart is from scratch (`fsw.RESTART`, the
+ground's command, always is).
+
+The framework watches every component's step progress, as F Prime's Health component pings its tasks:
+a step that does not return (the test port's `hang`) is late after `hang_warn_cycles` of its cycles
+(WARNING_HI `component_late`) and hung after `hang_fatal_cycles` (FATAL `component_hung`): it is then
+FAILED like a crash, and restarted by its policy. Who watches FDIR: a *critical* component (FDIR's type
+is; a deployment marks others) that is hung, or FAILED with no restart left, puts the rover in a safe
+stop: `StopCommanded` (kind `framework_safe_stop`) on `/fsw/stops`, a FATAL `safe_stop` event, and the
+components that publish motion commands (`/vehicle/locomotion_cmd`) are INHIBITED (no longer stepped)
+until the ground ENABLEs them, so locomotion commands stop and the motor controllers' command watchdog
+stops the wheels.
 """
 
 from __future__ import annotations
@@ -40,7 +56,9 @@ from fsw.msgs.core import (
     Severity,
     TelemetryFrame,
 )
-from fsw.params import NoParams, ParameterError, update_params
+from fsw.msgs.foxglove import Time
+from fsw.msgs.mission import StopCommanded
+from fsw.params import NoParams, ParameterError, Params, update_params
 
 if TYPE_CHECKING:
     from bus.base import Bus
@@ -50,6 +68,11 @@ RESPONSE_TOPIC = "/cmd/response"
 HEALTH_TOPIC = "/fsw/health"
 TIMING_TOPIC = "/fsw/timing"
 FAULT_PORT_TOPIC = "/sim/component_faults"
+STOPS_TOPIC = "/fsw/stops"
+MOTION_TOPICS = ("/vehicle/locomotion_cmd",)
+"""Topics of motion commands: their publishers are inhibited by a framework safe stop."""
+SAFE_STOP_KIND = "framework_safe_stop"
+"""`StopCommanded.kind` of a safe stop the framework commands because a critical component was lost."""
 FRAMEWORK = "fsw"
 
 CommandFilter = Callable[[Command], tuple[bool, str]]
@@ -59,6 +82,8 @@ class ComponentState(enum.StrEnum):
     OK = "OK"
     FAILED = "FAILED"
     DISABLED = "DISABLED"
+    INHIBITED = "INHIBITED"
+    """Not stepped because the framework put the rover in a safe stop (it commands motion)."""
 
 
 class InjectedCrash(RuntimeError):
@@ -67,11 +92,13 @@ class InjectedCrash(RuntimeError):
 
 @dataclass(frozen=True)
 class RestartPolicy:
-    """What to do when a component raises: never restart, or restart after a delay, up to a limit."""
+    """What to do when a component fails: never restart, or restart after a delay, up to a limit; and,
+    if it is `critical` (None: as its type says), safe-stop the rover once it is hung or FAILED for good."""
 
     mode: str = "on_failure"
     max_restarts: int = 3
     delay_s: float = 1.0
+    critical: bool | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("never", "on_failure"):
@@ -119,7 +146,7 @@ class Runner:
     """One component instance in its rate group, with its context, state and statistics."""
 
     component: Component
-    factory: Callable[[], Component]
+    factory: Callable[[Params], Component]
     group: str
     ctx: StepContext
     policy: RestartPolicy
@@ -133,6 +160,16 @@ class Runner:
     steps: int = 0
     last_error: str = ""
     injected: ComponentFault | None = None
+    critical: bool = False
+    snapshot: Any = None
+    """The component's last good state (`Component.snapshot()` after a completed step), or None."""
+    snapshot_ns: int = -1
+    resume_from: Any = None
+    """The state the next setup restores (set by an automatic restart)."""
+    on_probation: bool = False
+    """Restored from a snapshot and no step completed since: failing now drops the snapshot."""
+    stalled_cycles: int = 0
+    """Consecutive cycles of its group in which its step did not return (hang detection)."""
     stats: _Stats = field(default_factory=_Stats)
     pending: deque[tuple[Command, Any, CommandSpec]] = field(default_factory=deque)
 
@@ -156,9 +193,13 @@ class Scheduler:
     def __init__(self, bus: Bus, *, base_rate_hz: float = 100.0, groups: list[RateGroupSpec] | None = None,
                  clock: Clock | None = None, seed: int = 0, health_period_s: float = 1.0,
                  allow_fault_injection: bool = False, throttle: EventThrottle | None = None,
-                 command_filter: CommandFilter | None = None) -> None:
+                 command_filter: CommandFilter | None = None, hang_warn_cycles: int = 3,
+                 hang_fatal_cycles: int = 5, motion_topics: tuple[str, ...] = MOTION_TOPICS) -> None:
         if base_rate_hz <= 0:
             raise ValueError(f"base rate must be > 0 Hz, got {base_rate_hz}")
+        if not 1 <= hang_warn_cycles < hang_fatal_cycles:
+            raise ValueError(f"hang detection needs 1 <= hang_warn_cycles < hang_fatal_cycles, got "
+                             f"{hang_warn_cycles} and {hang_fatal_cycles}")
         self.bus = bus
         self.clock: Clock = clock or SimClock()
         self.base_rate_hz = base_rate_hz
@@ -172,6 +213,14 @@ class Scheduler:
         self.groups: dict[str, RateGroup] = {}
         self.runners: dict[str, Runner] = {}
         self.stop_reason = ""
+        self.hang_warn_cycles = hang_warn_cycles
+        self.hang_fatal_cycles = hang_fatal_cycles
+        self.motion_topics = frozenset(motion_topics)
+        self.safe_stops: list[StopCommanded] = []
+        """Every safe stop the framework commanded, oldest first."""
+        self.motion_inhibited: set[str] = set()
+        self.lost_critical: set[str] = set()
+        """Critical components whose loss safe-stopped the rover (one stop each)."""
         self._health_divider = max(1, round(health_period_s * base_rate_hz))
         self._fsw_ctx = self._make_context(FRAMEWORK, NoParams(), {}, {})
         self._cmd_sub = bus.subscribe(COMMAND_TOPIC, depth=64, policy="keep_all", name=FRAMEWORK)
@@ -198,7 +247,8 @@ class Scheduler:
 
     def add(self, component: Component, *, group: str | None = None,
             inputs: dict[str, list[str]] | None = None, outputs: dict[str, str] | None = None,
-            restart: RestartPolicy | None = None, factory: Callable[[], Component] | None = None) -> Runner:
+            restart: RestartPolicy | None = None,
+            factory: Callable[[Params], Component] | None = None) -> Runner:
         """Add a component to a rate group, binding its input ports to topics and outputs to topics.
 
         `inputs` maps port name -> topics it listens to (several = fan-in); `outputs` maps port name ->
@@ -227,8 +277,9 @@ class Scheduler:
                 raise ValueError(f"component {name!r} has no output {port_name!r}")
             out_topics[port_name] = topic
         ctx = self._make_context(name, component.params, out_topics, bindings)
-        runner = Runner(component, factory or (lambda: component), group_name, ctx,
-                        restart or RestartPolicy())
+        policy = restart or RestartPolicy()
+        runner = Runner(component, factory or (lambda _params: component), group_name, ctx, policy,
+                        critical=type(component).critical if policy.critical is None else policy.critical)
         self.runners[name] = runner
         self.groups[group_name].runners.append(runner)
         return runner
@@ -302,7 +353,7 @@ class Scheduler:
 
     def _step(self, runner: Runner, group: RateGroup) -> tuple[int, int]:
         """Step one component, isolating exceptions. Returns (wall ns, modelled cost ns)."""
-        if runner.state is ComponentState.DISABLED:
+        if runner.state in (ComponentState.DISABLED, ComponentState.INHIBITED):
             return 0, 0
         if runner.state is ComponentState.FAILED and not self._maybe_restart(runner):
             return 0, 0
@@ -312,17 +363,27 @@ class Scheduler:
         ctx.time_ns = self.time_ns
         ctx.tick = self.tick
         ctx.telemetry = {}
+        if runner.injected is not None and runner.injected.kind == "hang":
+            self._stalled(runner, group)
+            return 0, self._modelled_cost(runner, group)
         start = time.perf_counter_ns()
+        completed = False
         try:
             if not runner.started:
                 runner.component.setup(ctx)
                 runner.started = True
+                self._resume(runner)
             self._execute_pending_commands(runner)
             if runner.injected is not None and runner.injected.kind == "crash":
                 raise InjectedCrash(f"crash injected into {runner.component.name}")
             runner.component.step(ctx)
+            self._keep_snapshot(runner)
+            completed = True
         except Exception as exc:
             self._fail(runner, exc)
+        if completed:
+            runner.stalled_cycles = 0
+            runner.on_probation = False
         wall = time.perf_counter_ns() - start
         runner.stats.add(wall)
         runner.last_step_ns = self.time_ns
@@ -341,34 +402,141 @@ class Scheduler:
         factor = fault.factor if fault.kind == "slow" else max(fault.factor, 10.0)
         return int(factor * group.period_ns)
 
+    def _keep_snapshot(self, runner: Runner) -> None:
+        """Keep the component's state after a completed step (its last good state)."""
+        state = runner.component.snapshot()
+        if state is not None:
+            runner.snapshot = state
+            runner.snapshot_ns = self.time_ns
+
+    def _resume(self, runner: Runner) -> None:
+        """After an automatic restart's setup: restore the new instance from the last good snapshot."""
+        state, runner.resume_from = runner.resume_from, None
+        if state is None:
+            return
+        name = runner.component.name
+        try:
+            runner.component.restore(state)
+        except Exception as exc:
+            runner.snapshot = None
+            self._fsw_ctx.event(Severity.WARNING_HI, "component_restore_failed",
+                                f"component '{name}' could not resume from its state at "
+                                f"{runner.snapshot_ns * 1e-9:.2f} s ({type(exc).__name__}: {exc}): "
+                                f"starting from scratch", component=name, error=f"{type(exc).__name__}: {exc}")
+            runner.component = runner.factory(runner.ctx.params)
+            runner.ctx.params = runner.component.params
+            runner.component.setup(runner.ctx)
+            return
+        runner.on_probation = True
+        self._fsw_ctx.event(Severity.ACTIVITY_HI, "component_resumed",
+                            f"component '{name}' resumed from its last good state (at "
+                            f"{runner.snapshot_ns * 1e-9:.2f} s)", component=name,
+                            snapshot_t=runner.snapshot_ns * 1e-9)
+
+    def _stalled(self, runner: Runner, group: RateGroup) -> None:
+        """A cycle in which the component's step did not return: late, then hung (and FAILED)."""
+        runner.stalled_cycles += 1
+        cycles = runner.stalled_cycles
+        name = runner.component.name
+        seconds = cycles * group.period_ns * 1e-9
+        if cycles == self.hang_warn_cycles:
+            self._fsw_ctx.event(Severity.WARNING_HI, "component_late",
+                                f"component '{name}' has not completed a step in {cycles} cycles "
+                                f"({seconds:.2f} s)", component=name, cycles=cycles)
+        if cycles < self.hang_fatal_cycles:
+            return
+        self._mark_failed(runner, f"hung: no step completed in {cycles} cycles ({seconds:.2f} s)", "hang",
+                          "component_hung", "is hung and is isolated")
+
     def _fail(self, runner: Runner, exc: BaseException) -> None:
+        where = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
+        place = f" at {where.filename.rsplit('/', 1)[-1]}:{where.lineno}" if where else ""
+        self._mark_failed(runner, f"{type(exc).__name__}: {exc}{place}", "crash", "component_failed",
+                          "failed and is isolated")
+
+    def _mark_failed(self, runner: Runner, error: str, fault: str, event_id: str, what: str) -> None:
+        """FAILED (isolated until its policy restarts it), with a FATAL event naming it, the fault (crash
+        or hang) and the error; a critical component that cannot come back safe-stops the rover."""
         runner.state = ComponentState.FAILED
         runner.failures += 1
         runner.failed_at_ns = self.time_ns
-        where = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
-        place = f" at {where.filename.rsplit('/', 1)[-1]}:{where.lineno}" if where else ""
-        runner.last_error = f"{type(exc).__name__}: {exc}{place}"
-        self._fsw_ctx.event(Severity.FATAL, "component_failed",
-                            f"component '{runner.component.name}' failed and is isolated: {runner.last_error}",
-                            component=runner.component.name, error=runner.last_error,
-                            failures=runner.failures)
+        runner.last_error = error
+        runner.stalled_cycles = 0
+        name = runner.component.name
+        dropped = runner.on_probation and runner.snapshot is not None
+        if runner.on_probation:
+            runner.snapshot = None
+            runner.on_probation = False
+        note = "; the state it resumed from is dropped" if dropped else ""
+        restartable = self._can_restart(runner)
+        self._fsw_ctx.event_unthrottled(Severity.FATAL, event_id, f"component '{name}' {what}: {error}{note}",
+                                        component=name, fault=fault, error=error, failures=runner.failures,
+                                        critical=runner.critical, restartable=restartable)
+        if runner.critical and (fault == "hang" or not restartable) and name not in self.lost_critical:
+            self.lost_critical.add(name)
+            why = "is hung" if fault == "hang" else f"failed after {runner.restarts} restarts"
+            self.safe_stop(f"critical component '{name}' {why} ({error})", component=name, fault=fault)
+
+    def _can_restart(self, runner: Runner) -> bool:
+        return (runner.policy.mode != "never" and runner.restarts < runner.policy.max_restarts
+                and runner.component.name not in self.motion_inhibited)
 
     def _maybe_restart(self, runner: Runner) -> bool:
         policy = runner.policy
-        if policy.mode == "never" or runner.restarts >= policy.max_restarts:
+        if not self._can_restart(runner):
             return False
         if self.time_ns - runner.failed_at_ns < policy.delay_s * 1e9:
             return False
-        runner.component = runner.factory()
+        self._replace(runner, warm=True)
+        runner.restarts += 1
+        how = (f"from its last good state (at {runner.snapshot_ns * 1e-9:.2f} s)" if runner.resume_from is not None
+               else "from scratch")
+        self._fsw_ctx.event(Severity.WARNING_LO, "component_restarted",
+                            f"component '{runner.component.name}' restarted {how} "
+                            f"({runner.restarts}/{policy.max_restarts})",
+                            component=runner.component.name, restarts=runner.restarts,
+                            warm=runner.resume_from is not None)
+        return True
+
+    def _replace(self, runner: Runner, *, warm: bool) -> None:
+        """A new instance in place of the old one; `warm`: it will be restored from the last snapshot."""
+        runner.component = runner.factory(runner.ctx.params)
         runner.ctx.params = runner.component.params
         runner.started = False
-        runner.restarts += 1
         runner.state = ComponentState.OK
-        self._fsw_ctx.event(Severity.WARNING_LO, "component_restarted",
-                            f"component '{runner.component.name}' restarted "
-                            f"({runner.restarts}/{policy.max_restarts})",
-                            component=runner.component.name, restarts=runner.restarts)
-        return True
+        runner.stalled_cycles = 0
+        runner.on_probation = False
+        runner.resume_from = runner.snapshot if warm else None
+
+    # -- safe stop -------------------------------------------------------------------------------------
+
+    def safe_stop(self, reason: str, *, component: str = "", fault: str = "") -> StopCommanded:
+        """Stop the rover: `StopCommanded` on `/fsw/stops`, a FATAL event, and every component that
+        publishes motion commands INHIBITED (not stepped until the ground ENABLEs it)."""
+        inhibited = self._inhibit_motion()
+        text = f"framework safe stop: {reason}"
+        stop = StopCommanded(header=Header(seq=len(self.safe_stops) + 1, stamp_ns=self.time_ns, source=FRAMEWORK),
+                             timestamp=Time.from_ns(self.time_ns), reason=text, source=FRAMEWORK,
+                             kind=SAFE_STOP_KIND)
+        self.safe_stops.append(stop)
+        self.bus.publish(STOPS_TOPIC, stop)
+        self._fsw_ctx.event_unthrottled(Severity.FATAL, "safe_stop",
+                                        f"{text}; motion commands inhibited: {', '.join(inhibited) or 'none'}",
+                                        component=component, fault=fault, kind=SAFE_STOP_KIND,
+                                        inhibited=inhibited)
+        return stop
+
+    def _inhibit_motion(self) -> list[str]:
+        """Inhibit every component with an output on a motion topic; returns their names."""
+        names = []
+        for name, runner in self.runners.items():
+            if not self.motion_topics.intersection(runner.ctx.output_topics.values()):
+                continue
+            names.append(name)
+            self.motion_inhibited.add(name)
+            if runner.state is ComponentState.OK:
+                runner.state = ComponentState.INHIBITED
+        return names
 
     # -- fault injection (test port) -------------------------------------------------------------------
 
@@ -472,27 +640,48 @@ class Scheduler:
         return runner
 
     def _cmd_set_param(self, args: SetParamArgs) -> str:
+        """Change one parameter; it acts from the component's next step. A restart-only parameter, or a
+        value the component cannot apply (`on_params_changed` raises), is refused and nothing changes."""
         runner = self._runner(args.component)
-        runner.component.params = update_params(args.component, runner.component.params, args.name, args.value)
-        runner.ctx.params = runner.component.params
-        runner.component.on_params_changed(runner.ctx)
-        return f"{args.component}.{args.name} = {args.value!r}"
+        component = runner.component
+        previous = component.params
+        component.params = runner.ctx.params = update_params(args.component, previous, args.name, args.value)
+        try:
+            component.on_params_changed(runner.ctx)
+        except Exception as exc:
+            component.params = runner.ctx.params = previous
+            outcome = "not changed"
+            try:
+                component.on_params_changed(runner.ctx)
+            except Exception as restore_exc:
+                self._fail(runner, restore_exc)
+                outcome = "restoring the previous value failed too: component FAILED"
+            raise ParameterError(args.component, args.name, f"value {args.value!r} refused by the component "
+                                 f"({type(exc).__name__}: {exc}); {outcome}") from exc
+        return f"{args.component}.{args.name} = {args.value!r} (acts from the next step)"
 
     def _cmd_get_params(self, args: ComponentArgs) -> str:
         runner = self._runner(args.component)
         return msgspec.json.encode(runner.component.params).decode()
 
+    def restart_component(self, name: str, *, warm: bool) -> None:
+        """Replace a component by a new instance now (its setup runs at its next step); `warm`: restored
+        from its last good snapshot, else from scratch (and the snapshot is forgotten)."""
+        runner = self._runner(name)
+        self._replace(runner, warm=warm)
+        if not warm:
+            runner.snapshot = None
+        self.motion_inhibited.discard(name)
+
     def _cmd_restart(self, args: ComponentArgs) -> str:
-        runner = self._runner(args.component)
-        runner.component = runner.factory()
-        runner.ctx.params = runner.component.params
-        runner.started = False
-        runner.state = ComponentState.OK
-        return f"{args.component} restarted by command"
+        self.restart_component(args.component, warm=False)
+        return f"{args.component} restarted by command (from scratch)"
 
     def _cmd_set_state(self, args: ComponentArgs, state: ComponentState) -> str:
         runner = self._runner(args.component)
         runner.state = state
+        if state is ComponentState.OK:
+            self.motion_inhibited.discard(args.component)
         return f"{args.component} {state}"
 
     # -- health ----------------------------------------------------------------------------------------

@@ -9,9 +9,9 @@ from bus.inprocess import InProcessBus
 from fsw.clock import SimClock
 from fsw.component import Component
 from fsw.messages import Header, Message, with_header
-from fsw.msgs.core import Command, CommandResponse, Event, Severity, TelemetryFrame
+from fsw.msgs.core import Command, CommandResponse, ComponentFault, Event, Severity, TelemetryFrame
 from fsw.params import load_params
-from fsw.scheduler import COMMAND_TOPIC, RESPONSE_TOPIC, RateGroupSpec, RestartPolicy, Scheduler
+from fsw.scheduler import COMMAND_TOPIC, FAULT_PORT_TOPIC, RESPONSE_TOPIC, RateGroupSpec, RestartPolicy, Scheduler
 
 INPUT_PREFIX = "/test/in/"
 
@@ -33,7 +33,7 @@ class ComponentHarness:
         inputs = {port: [INPUT_PREFIX + port] for port in cls.inputs()}
         self.runner = self.scheduler.add(cls(name, self.params), group="test", inputs=inputs,
                                          restart=restart or RestartPolicy(mode="never"),
-                                         factory=lambda: cls(name, self.params))
+                                         factory=lambda params: cls(name, params))
         self._cmd_seq = 0
 
     @property
@@ -43,6 +43,24 @@ class ComponentHarness:
     @property
     def time_s(self) -> float:
         return self.scheduler.tick * self.scheduler.base_period_ns * 1e-9
+
+    @property
+    def snapshot(self) -> Any:
+        """The component's last good state as the framework keeps it (None if it keeps none)."""
+        return self.runner.snapshot
+
+    def inject(self, kind: str, *, factor: float = 1.0) -> None:
+        """Inject a fault on the test port (`crash`, `hang`, `slow` or `clear`), taken at the next tick.
+        Needs `allow_fault_injection=True`; a crash is then answered by the `restart` policy."""
+        if not self.scheduler.allow_fault_injection:
+            raise ValueError("fault injection needs ComponentHarness(..., allow_fault_injection=True)")
+        self.bus.publish(FAULT_PORT_TOPIC, ComponentFault(component=self.name, kind=kind, factor=factor,
+                                                          active=kind != "clear"))
+
+    def restart(self, *, warm: bool = True) -> None:
+        """Replace the component by a new instance now, as an automatic restart does (`warm`: restored from
+        its last snapshot at its next step) or as the ground's RESTART does (from scratch)."""
+        self.scheduler.restart_component(self.name, warm=warm)
 
     def send(self, port: str, msg: Message, *, stamp_ns: int | None = None) -> None:
         """Deliver `msg` to input `port` now (stamped with the current time unless given)."""

@@ -35,8 +35,13 @@ is the left one; a motion measured by the right camera is re-expressed in the le
 to the simulator's NavCam preset (rig centre 2.0 m above the body origin, 0.15 m baseline, 25 deg down).
 
 The start pose (`start` = x, y, yaw) is a parameter; roll and pitch come from the mean of the first
-`align_samples` accelerometer readings (the rover must be at rest then). A restart of the component
-starts again from `start`.
+`align_samples` accelerometer readings (the rover must be at rest then).
+
+Restarts: after every completed step the framework keeps the localiser's `snapshot()` (a
+:class:`LocaliserSnapshot`: the whole filter, its estimate and covariance, the measurements waiting for
+the fusion horizon and the output predictor's IMU samples), and a restarted localiser is `restore()`d
+from it, so it goes on from its last good state, not from `start`. What is lost is what came in during
+the step that failed and the inputs its queues could not hold while it was down.
 """
 
 from __future__ import annotations
@@ -60,6 +65,7 @@ from components.localisation.ekf import (
     SENSOR_IMU,
     SENSOR_VO,
     SENSOR_WHEEL,
+    FilterCheckpoint,
     FilterState,
     HealthReport,
     RoverEKF,
@@ -76,12 +82,15 @@ from fsw.msgs.core import Severity
 from fsw.msgs.foxglove import FrameTransform, Pose, PoseInFrame, Quaternion, Time, Vector3
 from fsw.msgs.nav import NavState, VisualMotion
 from fsw.msgs.vehicle import ImuSample, SteeringAngles, WheelEncoders
-from fsw.params import Params
+from fsw.params import RESTART_ONLY, Params
 
 FloatArray = NDArray[np.float64]
 
 _NS = 1_000_000_000
-_STEERING_HISTORY = 16
+_STEERING_QUEUE = 64
+_STEERING_HISTORY = _STEERING_QUEUE
+"""As long as the steering queue: every wheel sample a step drains (a second's worth after a restart)
+finds the steering sample sent with it."""
 _FRAME_HISTORY = 64
 _SMALL_ANGLE = 1e-8
 """Below this rotation angle (rad) exp() uses its series (as in :mod:`.rotations`)."""
@@ -103,11 +112,11 @@ SENSOR_LABELS = {SENSOR_IMU: "imu", SENSOR_WHEEL: "wheel", SENSOR_VO: "vo", SENS
 class LocaliserParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Start pose, timing, rover and NavCam geometry, sensor timeouts, and filter tuning overrides."""
 
-    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start: Annotated[tuple[float, float, float], RESTART_ONLY] = (0.0, 0.0, 0.0)
     """Start pose in the world (ENU): x m, y m, yaw deg counter-clockwise from east."""
-    start_z_m: float = 0.0
+    start_z_m: Annotated[float, RESTART_ONLY] = 0.0
     """Height of the body origin (on the ground under the rover centre) at the start."""
-    align_samples: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 10
+    align_samples: Annotated[int, msgspec.Meta(ge=1, le=1000), RESTART_ONLY] = 10
     """Accelerometer samples averaged for the initial roll and pitch (the rover at rest)."""
     fusion_delay_s: Annotated[float, msgspec.Meta(ge=0.0, le=2.0)] = 0.3
     """How far behind the current time the filter fuses, so late VO still lands at its frame time. The
@@ -135,8 +144,10 @@ class LocaliserParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=T
     """Seconds without data before a sensor is timed out (0: never). VO never times out when `vo` is not
     connected."""
     publish_tf: bool = True
-    ekf: dict[str, float] = {}
-    """Overrides of RoverEKFParams fields by name (noise densities, gates, initial sigmas, gravity...)."""
+    ekf: Annotated[dict[str, float], RESTART_ONLY] = {}
+    """Overrides of RoverEKFParams fields by name (noise densities, gates, initial sigmas, gravity...).
+    Restart-only: the filter is built with them (its state layout depends on the scale sigma). The start
+    pose and the alignment take effect only when the filter starts, so they are restart-only too."""
 
     def __post_init__(self) -> None:
         ekf_params(self, vo_connected=True)
@@ -183,6 +194,13 @@ def navcam_positions(params: LocaliserParams) -> tuple[FloatArray, FloatArray]:
     centre = np.asarray(params.camera_rig_position_body, dtype=np.float64)
     half = 0.5 * params.camera_baseline_m * x_axis
     return centre - half, centre + half
+
+
+def right_camera_offset(params: LocaliserParams) -> FloatArray:
+    """The right NavCam's origin in the left NavCam's frame."""
+    left, right = navcam_positions(params)
+    R_cb = body_from_camera(math.radians(params.camera_pitch_down_deg)).T
+    return R_cb @ (right - left)
 
 
 def motion_in_reference_camera(
@@ -313,6 +331,12 @@ class _Every:
         self.period_ns = round(_NS / rate_hz) if rate_hz > 0 else 0
         self.next_ns = -1
 
+    def with_rate(self, rate_hz: float) -> _Every:
+        """The same schedule at a new rate, from the next due time already planned."""
+        every = _Every(rate_hz)
+        every.next_ns = self.next_ns
+        return every
+
     def due(self, time_ns: int) -> bool:
         if self.period_ns == 0:
             return False
@@ -322,6 +346,34 @@ class _Every:
             return False
         self.next_ns += self.period_ns * ((time_ns - self.next_ns) // self.period_ns + 1)
         return True
+
+
+QueueEntry = tuple[int, int, int, Item]
+
+
+class LocaliserSnapshot(msgspec.Struct, frozen=True, kw_only=True):
+    """The localiser's state after a completed step (:meth:`Localiser.snapshot`): what a restarted
+    localiser resumes from. Its arrays are read-only copies; queued items are immutable."""
+
+    filter: FilterCheckpoint | None
+    """None before the filter started (still aligning)."""
+    vo_connected: bool
+    alignment: tuple[tuple[int, FloatArray], ...]
+    pending: tuple[QueueEntry, ...]
+    """The fusion queue (heap order) and its sequence counter."""
+    queue_seq: int
+    recent_imu: tuple[tuple[int, ImuTriple, ImuTriple], ...]
+    steering: tuple[SteeringAngles, ...]
+    frames_scheduled: tuple[int, ...]
+    filter_ns: int
+    newest_imu_ns: int | None
+    first_step_ns: int | None
+    next_attitude_ns: int
+    last_nis: tuple[tuple[str, float], ...]
+    odometer: float
+    odometer_xy: tuple[float, float] | None
+    pose_next_ns: int
+    state_next_ns: int
 
 
 def stamp_of(msg: VisualMotion) -> int:
@@ -339,9 +391,12 @@ class Localiser(Component):
     rate_group = "nav"
     params_type = LocaliserParams
 
-    imu = Input(ImuSample, depth=32, overflow=Overflow.KEEP_ALL, doc="/vehicle/imu, 100 Hz, all samples used")
-    wheels = Input(WheelEncoders, depth=16, overflow=Overflow.KEEP_ALL, doc="/vehicle/wheels, 50 Hz")
-    steering = Input(SteeringAngles, depth=16, overflow=Overflow.KEEP_ALL, doc="/vehicle/steering, 50 Hz")
+    # The queues hold 1.28 s of data, more than the default restart delay (1 s): a localiser restarted
+    # from its snapshot then fuses everything that came while it was down (measured on `flat`, a crash
+    # at 3 s with 32 IMU samples of queue: 0.079 m worst error after the restart).
+    imu = Input(ImuSample, depth=128, overflow=Overflow.KEEP_ALL, doc="/vehicle/imu, 100 Hz, all samples used")
+    wheels = Input(WheelEncoders, depth=64, overflow=Overflow.KEEP_ALL, doc="/vehicle/wheels, 50 Hz")
+    steering = Input(SteeringAngles, depth=_STEERING_QUEUE, overflow=Overflow.KEEP_ALL, doc="/vehicle/steering, 50 Hz")
     vo = Input(VisualMotion, required=False, depth=16, overflow=Overflow.KEEP_ALL,
                doc="/vo/motion: camera motion between NavCam frames (ok=False ones only mark the frame)")
 
@@ -367,7 +422,6 @@ class Localiser(Component):
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
         assert isinstance(params, LocaliserParams)
-        self.p = params
         self.ekf: RoverEKF | None = None
         self.queue = FusionQueue()
         self.alignment: list[tuple[int, FloatArray]] = []
@@ -383,12 +437,68 @@ class Localiser(Component):
         self.last_nis: dict[str, float] = {}
         self.odometer = 0.0
         self.odometer_xy: tuple[float, float] | None = None
-        left, right = navcam_positions(params)
-        R_cb = body_from_camera(math.radians(params.camera_pitch_down_deg)).T
-        self.right_offset = R_cb @ (right - left)
+        self.right_offset = right_camera_offset(params)
         """The right camera's origin in the left camera's frame."""
         self.pose_every = _Every(params.pose_rate_hz)
         self.state_every = _Every(params.state_rate_hz)
+        self.vo_connected = True
+
+    @property
+    def p(self) -> LocaliserParams:
+        """The live parameters (a SET_PARAM replaces them; nothing keeps a copy)."""
+        assert isinstance(self.params, LocaliserParams)
+        return self.params
+
+    def on_params_changed(self, ctx: StepContext) -> None:
+        """Rebuild what is derived from the parameters: camera geometry, output rates, the filter's timeouts
+        and camera mounting (its own tuning, `ekf`, is restart-only)."""
+        self.right_offset = right_camera_offset(self.p)
+        self.pose_every = self.pose_every.with_rate(self.p.pose_rate_hz)
+        self.state_every = self.state_every.with_rate(self.p.state_rate_hz)
+        if self.ekf is not None:
+            self.ekf.params = ekf_params(self.p, vo_connected=self.vo_connected)
+
+    # -- restart -----------------------------------------------------------------------------------
+
+    def snapshot(self) -> LocaliserSnapshot | None:
+        """The state to resume from; None (keep the previous one) when the filter state is not finite."""
+        checkpoint = self.ekf.checkpoint() if self.ekf is not None else None
+        if checkpoint is not None and not checkpoint.finite:
+            return None
+        return LocaliserSnapshot(
+            filter=checkpoint, vo_connected=self.vo_connected, alignment=tuple(self.alignment),
+            pending=tuple(self.queue._heap), queue_seq=self.queue._seq, recent_imu=tuple(self.recent_imu),
+            steering=tuple(self.steering_history), frames_scheduled=tuple(self.frames_scheduled),
+            filter_ns=self.filter_ns, newest_imu_ns=self.newest_imu_ns, first_step_ns=self.first_step_ns,
+            next_attitude_ns=self.next_attitude_ns, last_nis=tuple(self.last_nis.items()),
+            odometer=self.odometer, odometer_xy=self.odometer_xy,
+            pose_next_ns=self.pose_every.next_ns, state_next_ns=self.state_every.next_ns)
+
+    def restore(self, state: msgspec.Struct) -> None:
+        """Resume from a snapshot of the localiser that failed (ValueError if it is not one)."""
+        if not isinstance(state, LocaliserSnapshot):
+            raise ValueError(f"Localiser.restore: expected a LocaliserSnapshot, got {type(state).__name__}")
+        if state.filter is not None:
+            ekf = RoverEKF(ekf_params(self.p, vo_connected=state.vo_connected))
+            ekf.resume(state.filter)
+            self.ekf = ekf
+        self.vo_connected = state.vo_connected
+        self.alignment = list(state.alignment)
+        self.queue = FusionQueue()
+        self.queue._heap = list(state.pending)
+        self.queue._seq = state.queue_seq
+        self.recent_imu = deque(state.recent_imu)
+        self.steering_history = deque(state.steering, maxlen=_STEERING_HISTORY)
+        self.frames_scheduled = deque(state.frames_scheduled, maxlen=_FRAME_HISTORY)
+        self.filter_ns = state.filter_ns
+        self.newest_imu_ns = state.newest_imu_ns
+        self.first_step_ns = state.first_step_ns
+        self.next_attitude_ns = state.next_attitude_ns
+        self.last_nis = dict(state.last_nis)
+        self.odometer = state.odometer
+        self.odometer_xy = state.odometer_xy
+        self.pose_every.next_ns = state.pose_next_ns
+        self.state_every.next_ns = state.state_next_ns
 
     # -- inputs ------------------------------------------------------------------------------------
 
@@ -513,8 +623,8 @@ class Localiser(Component):
             self.alignment.clear()
             return False
         t0_ns = self.alignment[-1][0]
-        vo_connected = ctx.connected(self.vo)
-        self.ekf = RoverEKF(ekf_params(p, vo_connected=vo_connected), InitialState(
+        self.vo_connected = ctx.connected(self.vo)
+        self.ekf = RoverEKF(ekf_params(p, vo_connected=self.vo_connected), InitialState(
             t=t0_ns / _NS, position=(x, y, p.start_z_m), quaternion=_quadruple(quaternion)))
         self.filter_ns = t0_ns
         self.next_attitude_ns = t0_ns
@@ -697,6 +807,7 @@ def _foxglove(q: FloatArray) -> Quaternion:
 __all__ = [
     "Localiser",
     "LocaliserParams",
+    "LocaliserSnapshot",
     "body_from_camera",
     "ekf_params",
     "motion_in_reference_camera",

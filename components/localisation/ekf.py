@@ -76,7 +76,7 @@ from .rotations import (
     quat_to_matrix,
     so3_log,
 )
-from .slip import SlipEstimate, SlipEstimator
+from .slip import SlipCheckpoint, SlipEstimate, SlipEstimator
 
 FloatArray = NDArray[np.float64]
 
@@ -170,6 +170,40 @@ class FilterState:
     def roll_pitch_yaw(self) -> tuple[float, float, float]:
         """Z-Y-X Euler angles of :attr:`quaternion`, radians."""
         return euler_from_quat(self.quaternion)
+
+
+@dataclass(frozen=True)
+class FilterCheckpoint:
+    """Everything the filter carries from one call to the next, copied and read-only
+    (:meth:`RoverEKF.checkpoint`): a filter resumed from it (:meth:`RoverEKF.resume`) goes on exactly as the
+    one it was taken from. ``x`` and ``covariance`` are the augmented state and ``P`` (camera clone included)."""
+
+    t: float
+    x: FloatArray
+    quaternion: FloatArray
+    covariance: FloatArray
+    clone_quaternion: FloatArray
+    clone_t: float | None
+    last_imu: FloatArray | None
+    imu_integral: FloatArray
+    imu_time: float
+    wheel_mark: tuple[FloatArray, float]
+    static_mark: tuple[FloatArray, float]
+    wheel_speed_sum: float
+    wheel_speed_count: int
+    previous_mean_wheel_speed: float | None
+    sensors: tuple[SensorStatus, ...]
+    start_time: float
+    last_vo_time: float
+    scale_reopenings: int
+    reported_timed_out: frozenset[str]
+    slip: SlipCheckpoint
+
+    @property
+    def finite(self) -> bool:
+        """Whether the state and covariance are all finite (a state worth resuming from). One sum, as a
+        nan or inf anywhere makes it non-finite (and so does an overflow, which is no state to keep either)."""
+        return math.isfinite(float(self.x.sum()) + float(self.covariance.sum()) + float(self.quaternion.sum()))
 
 
 @dataclass
@@ -495,6 +529,66 @@ class RoverEKF:
             scale_reopenings=self._scale_reopenings,
         )
 
+    def checkpoint(self) -> FilterCheckpoint:
+        """A read-only copy of the whole filter state, to resume from after a restart."""
+        return FilterCheckpoint(
+            t=self.t, x=_frozen(self._x), quaternion=_frozen(self._q), covariance=_frozen(self.P),
+            clone_quaternion=_frozen(self._clone_q), clone_t=self._clone_t,
+            last_imu=None if self._last_imu is None else _frozen(self._last_imu),
+            imu_integral=_frozen(self._imu_integral), imu_time=self._imu_time,
+            wheel_mark=(_frozen(self._wheel_mark[0]), self._wheel_mark[1]),
+            static_mark=(_frozen(self._static_mark[0]), self._static_mark[1]),
+            wheel_speed_sum=self._wheel_speed_sum, wheel_speed_count=self._wheel_speed_count,
+            previous_mean_wheel_speed=self._previous_mean_wheel_speed,
+            sensors=tuple(record.snapshot() for record in self._sensors.values()),
+            start_time=self._start_time, last_vo_time=self._last_vo_time,
+            scale_reopenings=self._scale_reopenings, reported_timed_out=frozenset(self._reported_timed_out),
+            slip=self._slip.checkpoint(),
+        )
+
+    def resume(self, checkpoint: FilterCheckpoint) -> None:
+        """Take the state of ``checkpoint`` (from a filter with the same parameters); ValueError if it is
+        malformed or not finite, and then the filter is left as it was."""
+        shapes = {"x": (checkpoint.x, (N_AUGMENTED,)), "quaternion": (checkpoint.quaternion, (4,)),
+                  "covariance": (checkpoint.covariance, (N_AUGMENTED, N_AUGMENTED)),
+                  "clone_quaternion": (checkpoint.clone_quaternion, (4,)),
+                  "imu_integral": (checkpoint.imu_integral, (6,))}
+        for name, (value, shape) in shapes.items():
+            if np.shape(value) != shape:
+                raise ValueError(f"RoverEKF.resume: {name} must have shape {shape}, got {np.shape(value)}")
+        if not checkpoint.finite:
+            raise ValueError("RoverEKF.resume: the checkpoint's state or covariance is not finite")
+        unknown = {status.name for status in checkpoint.sensors} - set(self._sensors)
+        if unknown:
+            raise ValueError(f"RoverEKF.resume: unknown sensors {sorted(unknown)} (known: {sorted(self._sensors)})")
+        self._slip.restore(checkpoint.slip)
+        self.t = checkpoint.t
+        self._x[:] = checkpoint.x
+        self._q = checkpoint.quaternion.copy()
+        self._R = quat_to_matrix(self._q)
+        self.P = checkpoint.covariance.copy()
+        self._clone_q = checkpoint.clone_quaternion.copy()
+        self._clone_t = checkpoint.clone_t
+        self._last_imu = None if checkpoint.last_imu is None else checkpoint.last_imu.copy()
+        self._imu_integral = checkpoint.imu_integral.copy()
+        self._imu_time = checkpoint.imu_time
+        self._wheel_mark = (checkpoint.wheel_mark[0].copy(), checkpoint.wheel_mark[1])
+        self._static_mark = (checkpoint.static_mark[0].copy(), checkpoint.static_mark[1])
+        self._wheel_speed_sum = checkpoint.wheel_speed_sum
+        self._wheel_speed_count = checkpoint.wheel_speed_count
+        self._previous_mean_wheel_speed = checkpoint.previous_mean_wheel_speed
+        for status in checkpoint.sensors:
+            record = self._sensors[status.name]
+            record.last_time, record.timed_out = status.last_time, status.timed_out
+            record.accepted, record.rejected, record.skipped = status.accepted, status.rejected, status.skipped
+            record.consecutive_rejections = status.consecutive_rejections
+            record.last_nis, record.last_reason = status.last_nis, status.last_reason
+            record.last_innovation = status.last_innovation.copy()
+        self._start_time = checkpoint.start_time
+        self._last_vo_time = checkpoint.last_vo_time
+        self._scale_reopenings = checkpoint.scale_reopenings
+        self._reported_timed_out = set(checkpoint.reported_timed_out)
+
     # ------------------------------------------------------------------ internals
 
     def _align_time(self, t: float) -> str | None:
@@ -687,6 +781,13 @@ class RoverEKF:
             gate=self._gates.get(record.name, math.inf),
             rejected_count=record.rejected,
         )
+
+
+def _frozen(array: FloatArray) -> FloatArray:
+    """A read-only copy."""
+    copy = array.copy()
+    copy.flags.writeable = False
+    return copy
 
 
 def _as_time(t: float, name: str) -> float:

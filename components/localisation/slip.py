@@ -29,6 +29,16 @@ class SlipEstimate:
     visual_distance_m: float
 
 
+@dataclass(frozen=True)
+class SlipCheckpoint:
+    """The estimator's windows, copied (:meth:`SlipEstimator.checkpoint`, :meth:`SlipEstimator.restore`)."""
+
+    wheel_times: tuple[float, ...]
+    wheel_odometer: tuple[float, ...]
+    last_wheel_speed: float
+    pairs: tuple[tuple[float, float, float], ...]
+
+
 class SlipEstimator:
     """Accumulates wheel and VO distances and reports the slip ratio over the last ``window_s`` seconds."""
 
@@ -71,6 +81,21 @@ class SlipEstimator:
         self._pairs.append((t, abs(distance_m), wheel_distance))
         while self._pairs and self._pairs[0][0] < t - self.window_s:
             self._pairs.popleft()
+
+    def checkpoint(self) -> SlipCheckpoint:
+        """A copy of the windows, to resume from (a restarted localiser)."""
+        return SlipCheckpoint(tuple(self._wheel_times), tuple(self._wheel_odometer), self._last_wheel_speed,
+                              tuple(self._pairs))
+
+    def restore(self, checkpoint: SlipCheckpoint) -> None:
+        """Take the windows of `checkpoint`; ValueError if they do not pair up."""
+        if len(checkpoint.wheel_times) != len(checkpoint.wheel_odometer):
+            raise ValueError(f"SlipEstimator.restore: {len(checkpoint.wheel_times)} wheel times but "
+                             f"{len(checkpoint.wheel_odometer)} odometer readings")
+        self._wheel_times = deque(checkpoint.wheel_times)
+        self._wheel_odometer = deque(checkpoint.wheel_odometer)
+        self._last_wheel_speed = checkpoint.last_wheel_speed
+        self._pairs = deque(checkpoint.pairs)
 
     def estimate(self) -> SlipEstimate:
         """Slip ratio over the current window."""

@@ -9,6 +9,7 @@ the parameter) must equal the second run and differ from the third.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,8 +20,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from fsw.examples import Sample
-from fsw.msgs.core import CommandResponse
+from fsw.examples import Counter, Sample
+from fsw.msgs.core import CommandResponse, CommandStatus
 from fsw.msgs.foxglove import Pose, PoseInFrame, Quaternion, Vector3
 from fsw.msgs.nav import FlowSummary, NavState
 from fsw.msgs.sensors import CameraCalibration, Image
@@ -36,6 +37,7 @@ from fsw.params import (
     update_params,
 )
 from fsw.registry import BUILTIN_COMPONENTS, resolve
+from fsw.scheduler import RestartPolicy
 from fsw.testing import ComponentHarness
 
 Feed = Callable[[ComponentHarness], None]
@@ -185,7 +187,7 @@ PROBES: dict[str, Probe] = {
     "open_loop": Probe("speed_m_s", 0.1, lambda h: h.last("cmd").speed_m_s,
                        params=lambda _: {"waypoints": [[10.0, 0.0]], "start_delay_s": 0.0}),
     "loc": Probe("publish_tf", False, lambda h: _emitted_in_last_step(h, "tf"), rate_hz=50.0, warm_ticks=5,
-                 params=lambda _: {"align_samples": 1, "state_rate_hz": 50.0}, feed=_rover_at_rest, owner="H4"),
+                 params=lambda _: {"align_samples": 1, "state_rate_hz": 50.0}, feed=_rover_at_rest),
     "optical_flow": Probe("max_landmarks", 5, lambda h: h.last("summary").n_landmarks,
                           feed=lambda h: h.send("left", _image(h))),
     "vo": Probe("min_interval_s", 10.0, lambda h: _emitted_in_last_step(h, "motion"), feed=_stereo_pair),
@@ -468,3 +470,20 @@ def test_imu_monitor_geometry_follows_the_parameters() -> None:
     assert math.isclose(h.component.checks.limits.window_s, 1.0)  # type: ignore[attr-defined]
     assert _set(h, "window_s", 2.0).status == "OK"
     assert h.component.checks.limits.window_s == 2.0  # type: ignore[attr-defined]
+
+
+def test_a_value_set_by_set_param_survives_an_automatic_restart():
+    """A restart rebuilds the component with the live parameters, not the deployment's: a SET_PARAM
+    that answered OK is not silently undone by a crash."""
+    h = ComponentHarness(Counter, params={"increment": 1.0}, allow_fault_injection=True,
+                         restart=RestartPolicy("on_failure", max_restarts=2, delay_s=0.0))
+    h.step(2)
+    set_param = h.command("fsw.SET_PARAM", component=h.name, name="increment", value=3.0)
+    assert set_param.status == CommandStatus.OK, set_param.message
+    h.inject("crash")
+    h.step(2)
+    h.inject("clear")
+    h.step(3)
+    assert h.runner.restarts >= 1 and str(h.runner.state) == "OK"
+    assert h.component.params.increment == 3.0
+    assert json.loads(h.command("fsw.GET_PARAMS", component=h.name).message)["increment"] == 3.0
