@@ -19,7 +19,7 @@ KEY = bytes(range(32))
 
 def harness() -> tuple[ComponentHarness, CommandAuthenticator]:
     h = ComponentHarness(Counter, params={"increment": 1.0})
-    auth = CommandAuthenticator({"ground1": KEY})
+    auth = CommandAuthenticator({"ground1": KEY}, now_ns=lambda: h.scheduler.time_ns)
     h.scheduler.command_filter = auth
     return h, auth
 
@@ -49,8 +49,8 @@ def test_forged_unsigned_unknown_and_malformed_are_never_executed():
     intruder = CommandSigner("mallory", bytes(32)).sign("uut.RESET", {"value": 7.0})
     unsigned = Command(opcode="uut.RESET", args={"value": 9.0}, session="ground1", nonce="5")
     malformed = msgspec.structs.replace(good, nonce="five")
-    for cmd, why in ((forged, "bad signature"), (intruder, "unauthenticated session"), (unsigned, "unsigned"),
-                     (malformed, "malformed nonce")):
+    for cmd, why in ((forged, "bad_signature"), (intruder, "unknown_session"), (unsigned, "unsigned"),
+                     (malformed, "malformed")):
         assert send(h, cmd) == "UNAUTHORISED"
         assert why in h.events("security_command_refused")[-1].message
     values = [m.value for m in h.outputs("count")]
@@ -59,10 +59,10 @@ def test_forged_unsigned_unknown_and_malformed_are_never_executed():
 
 @given(nonces=st.lists(st.integers(1, 50), min_size=1, max_size=20))
 def test_only_strictly_increasing_nonces_are_accepted(nonces):
-    auth = CommandAuthenticator({"g": KEY})
+    auth = CommandAuthenticator({"g": KEY}, now_ns=lambda: 0)
     accepted = []
     for n in nonces:
-        signer = CommandSigner("g", KEY, start_nonce=n - 1)
+        signer = CommandSigner("g", KEY, start_seq=n - 1)
         ok, _ = auth(signer.sign("x.Y"))
         if ok:
             accepted.append(n)
