@@ -112,11 +112,11 @@ class FdirManager(Component):
 
     def setup(self, ctx: StepContext) -> None:
         self.engine = FdirEngine(self.table, self_name=self.name, start_s=ctx.t)
-        unchecked = self.table.unchecked_channels
+        channels = sorted({w.channel for w in self.table.watchpoints})
         ctx.event(Severity.ACTIVITY_LO, "fdir_table_loaded",
-                  f"FDIR table {self.table.source!r}: {len(self.table.watchpoints)} watchpoints, "
-                  f"{len(self.table.actionpoints)} actionpoints; {len(unchecked)} channels not checked "
-                  f"against a deployment", unchecked_channels=list(unchecked))
+                  f"FDIR table {self.table.source!r}: {len(self.table.watchpoints)} watchpoints on "
+                  f"{len(channels)} channels, {len(self.table.actionpoints)} actionpoints (a deployment "
+                  f"resolves every channel against its components' telemetry when it loads)", channels=channels)
         if not ctx.connected(self.telemetry):
             ctx.event(Severity.WARNING_LO, "fdir_no_telemetry",
                       "no telemetry connected: only health is monitored")
