@@ -16,11 +16,19 @@ on real photographs. So the full-resolution passes warp by whole pixels only (ex
 fraction from the linearisation, with g the mean of the gradients of ``prev`` and of the warped
 ``curr`` (efficient second-order minimisation: error third order in the fraction) from a 7-point
 derivative. Coarse levels, which only seed the next level, use cheap bilinear warps.
+
+Motions of 100 px and more (the seed's 0.5-2 m steps between frames): ``prior`` starts the pyramid from
+an initial flow (for example the flow predicted from odometry, as MER's VO does), and
+``fb_threshold`` adds a forward-backward check, which lets the single-image tests (that reject weakly
+textured pixels whose flow the coarse levels did get right) be relaxed: the backward flow from ``curr`` to
+``prev``, sampled where the forward flow lands, must return within ``fb_threshold`` px. ``LARGE_MOTION``
+is the set of parameters measured for such pairs (bench/bench_large_steps.py).
 """
 
 from __future__ import annotations
 
 import math
+from typing import TypedDict
 
 import cv2
 import numpy as np
@@ -34,10 +42,44 @@ from components.optical_flow.lk_passes import (
     gaussian_kernel,
     gradients,
 )
-from components.optical_flow.validation import Array, BoolMask, FlowField, check_image_pair, to_unit_float
+from components.optical_flow.tiling import pixel_grids
+from components.optical_flow.validation import (
+    Array,
+    BoolMask,
+    FlowField,
+    check_image_pair,
+    check_prior_flow,
+    to_unit_float,
+)
 
 _MIN_LEVEL_SIDE = 8
 _WINDOW_REACH = 2.0  # the window W^2 is cut at this many standard deviations
+_COARSE_REGULARISATION_GROWTH = 4.0  # the Tikhonov weight grows by this per coarser level by default
+
+
+class LargeMotionParams(TypedDict):
+    """The keyword arguments of ``dense_lk`` that ``LARGE_MOTION`` sets."""
+
+    presmooth: float
+    coarse_smooth: float
+    coarse_regularisation_growth: float
+    regularisation: float
+    min_eigen: float
+    max_misfit: float
+    fb_threshold: float
+
+
+LARGE_MOTION = LargeMotionParams(presmooth=0.0, coarse_smooth=0.0, coarse_regularisation_growth=1.0,
+                                 regularisation=2e-7, min_eigen=2e-7, max_misfit=0.0, fb_threshold=0.5)
+"""``dense_lk(prev, curr, **LARGE_MOTION)``: parameters for motions of tens to hundreds of pixels.
+
+The Tikhonov weight (2e-7, a tenth of the defaults') no longer grows at coarse levels, so weakly
+textured pixels follow the coarse estimate instead of being held at their start; no extra smoothing,
+which costs accuracy when the window deforms (perspective); validity from the forward-backward check
+(0.5 px) with a texture floor of 2e-7 (defaults: 2e-5) instead of the misfit test, which rejects
+correct flow under perspective and exposure changes. It solves twice (forward and back), so it takes
+about twice the time of the defaults. Measured in bench/bench_large_steps.py.
+"""
 
 
 def _check_positive(name: str, value: float) -> None:
@@ -103,6 +145,10 @@ def dense_lk(
     coarse_smooth: float = 1.0,
     min_eigen: float = 2e-5,
     max_misfit: float = 0.01,
+    prior: np.ndarray | None = None,
+    fb_threshold: float = 0.0,
+    coarse_regularisation_growth: float = _COARSE_REGULARISATION_GROWTH,
+    regularisation: float | None = None,
 ) -> tuple[FlowField, BoolMask]:
     """Dense Lucas-Kanade flow from ``prev`` to ``curr``.
 
@@ -120,6 +166,15 @@ def dense_lk(
     to reach over 0.6 px (a poor coarse start). ``sigma``: std in px of the window W (the weights W^2
     have std sigma / sqrt 2). ``presmooth``: std of a Gaussian applied to both images first;
     ``coarse_smooth``: std of the extra smoothing of the coarse levels (0 disables either).
+
+    Large motions: ``prior`` float [H, W, 2] is an initial flow (dx, dy) the pyramid starts from (None:
+    zero); the solver then only has to find the residual motion. ``fb_threshold`` > 0 (px) also
+    requires the forward-backward check (the backward flow where the forward flow lands returns within
+    that many px; it costs a second solve). ``regularisation``: the Tikhonov weight that keeps flat
+    pixels at their start (None: 0.1 * min_eigen), multiplied by ``coarse_regularisation_growth`` per
+    coarser level (4: the same texture floor per full-resolution pixel; 1: coarse levels move weakly
+    textured pixels too). The defaults give the same results as before these parameters existed; see
+    ``LARGE_MOTION``.
     """
     prev, curr = check_image_pair(prev, curr)
     if levels is not None:
@@ -130,39 +185,98 @@ def dense_lk(
         _check_count(name, count, 1)
     _check_positive("sigma", sigma)
     for name, value in (("presmooth", presmooth), ("coarse_smooth", coarse_smooth),
-                        ("min_eigen", min_eigen), ("max_misfit", max_misfit)):
+                        ("min_eigen", min_eigen), ("max_misfit", max_misfit), ("fb_threshold", fb_threshold)):
         _check_non_negative(name, value)
-
-    prev_f = _presmoothed(prev, presmooth)
-    curr_f = _presmoothed(curr, presmooth)
-    window = Window(gaussian_kernel(sigma / math.sqrt(2.0), _WINDOW_REACH), 0.1 * min_eigen + 1e-9)
-
-    depth = pyramid_depth(prev_f.shape[0], prev_f.shape[1], levels)
-    prev_pyr, curr_pyr = [prev_f], [curr_f]
-    for _ in range(depth - 1):
-        prev_pyr.append(cv2.pyrDown(prev_pyr[-1]))
-        curr_pyr.append(cv2.pyrDown(curr_pyr[-1]))
-
-    ux = np.zeros(prev_pyr[-1].shape, np.float32)
-    uy = np.zeros(prev_pyr[-1].shape, np.float32)
-    for level in range(depth - 1, 0, -1):
-        level_prev = _antialiased(prev_pyr[level], coarse_smooth)
-        level_curr = _antialiased(curr_pyr[level], coarse_smooth)
-        level_gradients = gradients(level_prev)
-        # A gradient per coarse pixel is 2^level gradients per full-resolution pixel: same texture floor.
-        level_window = Window(window.kernel, window.regularisation * 4.0**level)
-        inverse = Inverse.of(*level_gradients, level_window)
-        passes = half_res_iterations if level == 1 else iterations
-        if level == depth - 1:
-            passes = max(passes, coarsest_iterations)
-        for _ in range(passes):
-            ux, uy = bilinear_pass(level_prev, level_curr, level_gradients, inverse, level_window, ux, uy)
-        ux = _upsample(ux, prev_pyr[level - 1].shape)
-        uy = _upsample(uy, prev_pyr[level - 1].shape)
-
-    inputs = FullResInputs(prev_f, gradients(prev_f), (curr_f, *gradients(curr_f)), window, min_eigen,
-                           max_misfit)
-    result = full_res_passes(inputs, ux, uy, full_res_iterations)
-    flow: FlowField = np.asarray(cv2.merge([result.ux, result.uy]), np.float32)
-    valid: BoolMask = result.trusted.astype(np.bool_)
+    _check_positive("coarse_regularisation_growth", coarse_regularisation_growth)
+    if regularisation is not None:
+        _check_non_negative("regularisation", regularisation)
+    start = None if prior is None else check_prior_flow(prior, prev.shape)
+    solver = _Solver(levels, (iterations, coarsest_iterations, half_res_iterations, full_res_iterations), sigma,
+                     presmooth, coarse_smooth, min_eigen, max_misfit,
+                     coarse_regularisation_growth, 0.1 * min_eigen if regularisation is None else regularisation)
+    flow, valid = solver.solve(prev, curr, start)
+    if fb_threshold > 0:
+        backward_start = None if start is None else -start
+        backward, _ = solver.solve(curr, prev, backward_start)
+        valid &= forward_backward_error(flow, backward) <= fb_threshold
     return flow, valid
+
+
+def forward_backward_error(forward: FlowField, backward: FlowField) -> Array:
+    """|forward(x) + backward(x + forward(x))| per pixel (px), the backward field sampled bilinearly;
+    inf where x + forward(x) falls outside the image."""
+    height, width = forward.shape[:2]
+    xs, ys = pixel_grids(height, width)
+    map_x, map_y = cv2.add(xs, forward[..., 0]), cv2.add(ys, forward[..., 1])
+    returned = cv2.remap(backward, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    error: Array = cv2.magnitude(cv2.add(forward[..., 0], returned[..., 0]), cv2.add(forward[..., 1], returned[..., 1]))
+    outside = (map_x < 0) | (map_x > width - 1) | (map_y < 0) | (map_y > height - 1)
+    error[outside] = np.inf
+    return error
+
+
+def _downsampled_prior(prior: Array, shape: tuple[int, int], halvings: int) -> tuple[Array, Array]:
+    """An initial flow taken down ``halvings`` pyramid levels (pyrDown's alignment; vectors halved each time)."""
+    ux = np.ascontiguousarray(prior[..., 0], np.float32)
+    uy = np.ascontiguousarray(prior[..., 1], np.float32)
+    for _ in range(halvings):
+        ux, uy = cv2.pyrDown(ux) * np.float32(0.5), cv2.pyrDown(uy) * np.float32(0.5)
+    if ux.shape != shape:
+        raise AssertionError(f"prior pyramid {ux.shape} does not match the image pyramid {shape}")
+    return ux, uy
+
+
+class _Solver:
+    """One configuration of the coarse-to-fine solver, run forward (and backward for the check)."""
+
+    def __init__(self, levels: int | None, passes: tuple[int, int, int, int], sigma: float, presmooth: float,
+                 coarse_smooth: float, min_eigen: float, max_misfit: float, growth: float,
+                 regularisation: float) -> None:
+        self.levels = levels
+        self.iterations, self.coarsest_iterations, self.half_res_iterations, self.full_res_iterations = passes
+        self.presmooth, self.coarse_smooth = presmooth, coarse_smooth
+        self.min_eigen, self.max_misfit, self.growth = min_eigen, max_misfit, growth
+        self.window = Window(gaussian_kernel(sigma / math.sqrt(2.0), _WINDOW_REACH), regularisation + 1e-9)
+
+    def solve(self, prev: np.ndarray, curr: np.ndarray, start: Array | None) -> tuple[FlowField, BoolMask]:
+        """Flow and trust mask from ``prev`` to ``curr``, from ``start`` (None: zero flow)."""
+        window = self.window
+        iterations, coarsest_iterations = self.iterations, self.coarsest_iterations
+        half_res_iterations, full_res_iterations = self.half_res_iterations, self.full_res_iterations
+        coarse_smooth, min_eigen, max_misfit = self.coarse_smooth, self.min_eigen, self.max_misfit
+        prev_f = _presmoothed(prev, self.presmooth)
+        curr_f = _presmoothed(curr, self.presmooth)
+
+        depth = pyramid_depth(prev_f.shape[0], prev_f.shape[1], self.levels)
+        prev_pyr, curr_pyr = [prev_f], [curr_f]
+        for _ in range(depth - 1):
+            prev_pyr.append(cv2.pyrDown(prev_pyr[-1]))
+            curr_pyr.append(cv2.pyrDown(curr_pyr[-1]))
+
+        if start is None:
+            ux = np.zeros(prev_pyr[-1].shape, np.float32)
+            uy = np.zeros(prev_pyr[-1].shape, np.float32)
+        else:
+            ux, uy = _downsampled_prior(start, prev_pyr[-1].shape, depth - 1)
+        for level in range(depth - 1, 0, -1):
+            level_prev = _antialiased(prev_pyr[level], coarse_smooth)
+            level_curr = _antialiased(curr_pyr[level], coarse_smooth)
+            level_gradients = gradients(level_prev)
+            # A gradient per coarse pixel is 2^level gradients per full-resolution pixel: growth 4 keeps
+            # the same texture floor.
+            level_window = Window(window.kernel, window.regularisation * self.growth**level)
+            inverse = Inverse.of(*level_gradients, level_window)
+            passes = half_res_iterations if level == 1 else iterations
+            if level == depth - 1:
+                passes = max(passes, coarsest_iterations)
+            for _ in range(passes):
+                ux, uy = bilinear_pass(level_prev, level_curr, level_gradients, inverse, level_window, ux, uy)
+            ux = _upsample(ux, prev_pyr[level - 1].shape)
+            uy = _upsample(uy, prev_pyr[level - 1].shape)
+
+        inputs = FullResInputs(prev_f, gradients(prev_f), (curr_f, *gradients(curr_f)), window, min_eigen,
+                               max_misfit)
+        result = full_res_passes(inputs, ux, uy, full_res_iterations)
+        flow: FlowField = np.asarray(cv2.merge([result.ux, result.uy]), np.float32)
+        valid: BoolMask = result.trusted.astype(np.bool_)
+        return flow, valid

@@ -99,3 +99,16 @@ def to_uint8(image: np.ndarray) -> npt.NDArray[np.uint8]:
     if image.dtype == np.uint8:
         return image
     return np.asarray(np.rint(np.asarray(image, np.float32) * np.float32(255.0)), np.uint8)
+
+
+def check_prior_flow(prior: object, shape: tuple[int, ...]) -> FlowField:
+    """Check an initial flow guess [H, W, 2] of (dx, dy) for images of ``shape``: finite, float."""
+    array = _require_array("prior", prior)
+    if array.ndim != 3 or array.shape[2] != 2 or array.shape[:2] != tuple(shape[:2]):
+        raise ValueError(f"prior: expected shape {(*shape[:2], 2)} of (dx, dy), got shape {array.shape}")
+    if array.dtype not in _FLOAT_DTYPES:
+        raise ValueError(f"prior: unsupported dtype {array.dtype}; use float32 or float64")
+    converted = np.ascontiguousarray(array, dtype=np.float32)
+    if not np.isfinite(converted).all():
+        raise ValueError("prior: contains NaN or infinite vectors")
+    return converted

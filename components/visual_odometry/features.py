@@ -50,31 +50,39 @@ def detect_features(image: Image8, params: VOParams, region: Mask | None = None)
     return np.ascontiguousarray(corners.reshape(-1, 2), dtype=np.float32)
 
 
-def _lk(prev: Image8, curr: Image8, points: Points, params: VOParams) -> tuple[Points, Mask]:
+def _lk(prev: Image8, curr: Image8, points: Points, params: VOParams, guess: Points | None = None
+        ) -> tuple[Points, Mask]:
     window = (params.lk_window_px, params.lk_window_px)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, params.lk_max_iterations, params.lk_epsilon)
+    initial = None if guess is None else np.array(guess, dtype=np.float32).reshape(-1, 1, 2)
     moved, status, _ = cv2.calcOpticalFlowPyrLK(
         prev,
         curr,
         points.reshape(-1, 1, 2),
-        None,
+        initial,
         winSize=window,
         maxLevel=params.lk_pyramid_levels,
         criteria=criteria,
+        flags=0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW,
     )
     return np.asarray(moved, dtype=np.float32).reshape(-1, 2), np.asarray(status).reshape(-1).astype(bool)
 
 
-def track_points(prev: Image8, curr: Image8, points: Points, params: VOParams) -> tuple[Points, Mask]:
+def track_points(prev: Image8, curr: Image8, points: Points, params: VOParams, guess: Points | None = None
+                 ) -> tuple[Points, Mask]:
     """Track ``points`` from ``prev`` to ``curr``: pyramidal LK, kept only where tracking back returns home.
 
     Returns ``(points_in_curr [N, 2], status [N])``; a point is valid when both directions converged, the
     forward-backward distance is within ``forward_backward_max_px`` and it lands inside the image.
+    ``guess`` ``[N, 2]``: predicted positions in ``curr`` (from a predicted motion) where the search
+    starts, so steps larger than the pyramid reaches can be tracked; tracking back then starts from the
+    tracked positions moved back by the predicted displacement.
     """
     if len(points) == 0:
         return np.empty((0, 2), np.float32), np.zeros(0, bool)
-    forward, ok_forward = _lk(prev, curr, points, params)
-    backward, ok_backward = _lk(curr, prev, forward, params)
+    forward, ok_forward = _lk(prev, curr, points, params, guess)
+    back_guess = None if guess is None else forward - (guess - points)
+    backward, ok_backward = _lk(curr, prev, forward, params, back_guess)
     round_trip = np.linalg.norm(backward - points, axis=1)
     height, width = curr.shape
     inside = (

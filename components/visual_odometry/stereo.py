@@ -8,10 +8,16 @@ One update (prev pair -> curr pair, rectified, right camera at +baseline along t
    with each residual whitened by the depth uncertainty of its stereo point.
 4. Checks (each failure returns ok=False with a reason): enough features at every stage, inlier ratio,
    convergence and residual RMS, plausible motion, and a 3D-3D check against the curr stereo pair.
+
+Large steps (the seed's long range traverse: 0.5 m and 1-2 m between frames): with ``prior``, the
+motion predicted by wheel odometry and IMU (as MER's VO uses it), step 2 starts each track where the
+prediction projects its stereo point, and "plausible motion" means within the per-frame limits of the
+prediction rather than of standing still.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -26,8 +32,8 @@ from components.visual_odometry.checks import (
     motion_check,
     too_few_features,
 )
-from components.visual_odometry.features import Image8, Mask, detect_features, stereo_match, track_points
-from components.visual_odometry.geometry import Pose, so3_exp
+from components.visual_odometry.features import Image8, Mask, Points, detect_features, stereo_match, track_points
+from components.visual_odometry.geometry import Pose, rotation_angle, so3_exp
 from components.visual_odometry.result import VOParams, VOResult
 from components.visual_odometry.solver import (
     FitOutcome,
@@ -37,9 +43,18 @@ from components.visual_odometry.solver import (
     robust_least_squares,
     within,
 )
-from components.visual_odometry.validation import finite_scalar, image_as_gray_u8, positive_scalar, same_shape
+from components.visual_odometry.validation import (
+    finite_scalar,
+    image_as_gray_u8,
+    positive_scalar,
+    rotation_matrix,
+    same_shape,
+)
 
 Array = NDArray[np.float64]
+
+PRIOR_CANDIDATES = 2
+"""With a predicted motion, corners detected per corner kept (the rest are predicted to leave the view)."""
 
 
 @dataclass(frozen=True)
@@ -176,11 +191,16 @@ def stereo_vo(
     cy: float,
     baseline: float,
     params: VOParams | None = None,
+    prior: tuple[NDArray[np.floating], NDArray[np.floating]] | None = None,
 ) -> VOResult:
     """Motion of a rectified stereo camera between two frames: ``X_prev = R @ X_curr + t``.
 
     Images: 2-D, one shape, uint8 / uint16 / float in [0, 1]. Returns ok=False with a reason for
-    ordinary bad data; raises ValueError naming the argument for bad arguments.
+    ordinary bad data; raises ValueError naming the argument for bad arguments. ``prior``: the
+    predicted motion ``(R, t)`` in the same convention (e.g. a ``Pose`` from wheel odometry); it seeds
+    the tracks and the plausibility check compares the result with it (``max_translation_m``,
+    ``max_rotation_deg`` of disagreement). None: as before, tracks start at the corners and the check
+    bounds the motion itself.
     """
     images = {
         "prev_left": image_as_gray_u8(prev_left, "prev_left"),
@@ -197,14 +217,56 @@ def stereo_vo(
         params = VOParams()
     elif not isinstance(params, VOParams):
         raise ValueError(f"params: expected VOParams, got {type(params).__name__}")
-    return _stereo_vo(images, camera, baseline_m, params)
+    return _stereo_vo(images, camera, baseline_m, params, None if prior is None else checked_prior(prior))
+
+
+def checked_prior(prior: object) -> Pose:
+    """A predicted motion ``(R, t)``: a proper rotation and a finite 3-vector, else ValueError."""
+    if not isinstance(prior, tuple) or len(prior) != 2:
+        raise ValueError(f"prior: expected a (R, t) pair such as a Pose, got {type(prior).__name__}")
+    R = rotation_matrix(prior[0], "prior.R")
+    t = np.asarray(prior[1], dtype=np.float64)
+    if t.shape != (3,) or not np.all(np.isfinite(t)):
+        raise ValueError(f"prior.t: expected a finite 3-vector, got shape {t.shape}")
+    return Pose(R, t)
+
+
+def predicted_view(points_prev: Array, prior: Pose, camera: Intrinsics, shape: tuple[int, ...], border: int
+                   ) -> tuple[Points, Mask]:
+    """Where the predicted motion puts prev's stereo points in curr (clamped to the image), and whether
+    each stays in view (in front of the camera, ``border`` px inside the image)."""
+    in_curr = (points_prev - prior.t) @ prior.R
+    ahead = in_curr[:, 2] > 1e-6
+    pixels = project(np.where(ahead[:, None], in_curr, 1.0), camera)
+    in_view = (ahead & (pixels[:, 0] >= border) & (pixels[:, 0] <= shape[1] - 1.0 - border)
+               & (pixels[:, 1] >= border) & (pixels[:, 1] <= shape[0] - 1.0 - border))
+    pixels[:, 0] = np.clip(pixels[:, 0], 0.0, shape[1] - 1.0)
+    pixels[:, 1] = np.clip(pixels[:, 1], 0.0, shape[0] - 1.0)
+    return np.ascontiguousarray(pixels, dtype=np.float32), np.asarray(in_view, dtype=np.bool_)
+
+
+def prediction_check(pose: Pose, prior: Pose, params: VOParams) -> str:
+    """'' if the fitted motion agrees with the predicted one within the per-frame limits, else why not."""
+    translation = float(np.linalg.norm(pose.t - prior.t))
+    if translation > params.max_translation_m:
+        return f"implausible motion: {translation:.3f} m from the predicted translation > {params.max_translation_m} m"
+    rotation = float(np.degrees(rotation_angle(prior.R.T @ pose.R)))
+    if rotation > params.max_rotation_deg:
+        return f"implausible motion: {rotation:.2f} deg from the predicted rotation > {params.max_rotation_deg} deg"
+    return ""
 
 
 def _stereo_correspondences(
-    images: dict[str, Image8], camera: Intrinsics, baseline: float, params: VOParams
+    images: dict[str, Image8], camera: Intrinsics, baseline: float, params: VOParams, prior: Pose | None
 ) -> Correspondences | VOResult:
-    """Steps 1-2: stereo points of prev and their tracks in curr, or the failed result saying where it stopped."""
-    corners = detect_features(images["prev_left"], params)
+    """Steps 1-2: stereo points of prev and their tracks in curr, or the failed result saying where it stopped.
+
+    With a prediction, ``PRIOR_CANDIDATES`` times more corners are detected and the strongest
+    ``max_features`` of those predicted to stay in view are kept: on a 1-2 m step much of the near
+    ground leaves the picture, and corners there cannot be tracked.
+    """
+    budget = params.max_features if prior is None else PRIOR_CANDIDATES * params.max_features
+    corners = detect_features(images["prev_left"], dataclasses.replace(params, max_features=budget))
     n_features = len(corners)
     if n_features < params.min_features:
         return VOResult.failure(too_few_features(n_features, "detected", params), n_features=n_features)
@@ -212,19 +274,26 @@ def _stereo_correspondences(
     n_matched = int(np.count_nonzero(matched))
     if n_matched < params.min_features:
         return VOResult.failure(too_few_features(n_matched, "stereo matched", params), n_features=n_features)
-    tracked, ok_track = track_points(images["prev_left"], images["curr_left"], corners[matched], params)
+    pixels_prev, disparity = corners[matched], disparity[matched]
+    points = triangulate(pixels_prev, disparity, camera, baseline)
+    guess = None
+    if prior is not None:
+        guess, in_view = predicted_view(points, prior, camera, images["curr_left"].shape, params.border_px)
+        keep = np.flatnonzero(in_view)[:params.max_features]
+        if len(keep) < params.min_features:
+            return VOResult.failure(too_few_features(len(keep), "predicted in view", params), n_features=n_features)
+        pixels_prev, disparity, points, guess = pixels_prev[keep], disparity[keep], points[keep], guess[keep]
+    tracked, ok_track = track_points(images["prev_left"], images["curr_left"], pixels_prev, params, guess)
     n_tracked = int(np.count_nonzero(ok_track))
     if n_tracked < params.min_features:
         reason = too_few_features(n_tracked, "tracked", params)
         return VOResult.failure(reason, n_features=n_features, n_tracked=n_tracked)
-    pixels_prev = corners[matched][ok_track]
-    disparity = disparity[matched][ok_track]
-    points = triangulate(pixels_prev, disparity, camera, baseline)
-    return Correspondences(points, disparity, tracked[ok_track].astype(np.float64), n_features)
+    return Correspondences(points[ok_track], disparity[ok_track], tracked[ok_track].astype(np.float64), n_features)
 
 
-def _stereo_vo(images: dict[str, Image8], camera: Intrinsics, baseline: float, params: VOParams) -> VOResult:
-    data = _stereo_correspondences(images, camera, baseline, params)
+def _stereo_vo(images: dict[str, Image8], camera: Intrinsics, baseline: float, params: VOParams,
+               prior: Pose | None) -> VOResult:
+    data = _stereo_correspondences(images, camera, baseline, params, prior)
     if isinstance(data, VOResult):
         return data
     n_features, n_tracked = data.n_features, len(data.points_prev)
@@ -254,7 +323,8 @@ def _stereo_vo(images: dict[str, Image8], camera: Intrinsics, baseline: float, p
     )
     n_inliers = int(np.count_nonzero(inliers))
     rms = residual_rms(fit.residuals)
-    reason = convergence_check(fit.converged, rms, params) or motion_check(fit.state, params)
+    plausible = motion_check(fit.state, params) if prior is None else prediction_check(fit.state, prior, params)
+    reason = convergence_check(fit.converged, rms, params) or plausible
     if not reason and params.check_3d3d:
         n_checked, error = disparity_consistency(
             fit.state, data.subset(inliers), (images["curr_left"], images["curr_right"]), camera, baseline, params
