@@ -6,7 +6,8 @@ off (a zenoh peer otherwise listens on every interface and announces itself); pe
 into a zenoh shared-memory buffer, so a peer on the same host maps them instead of receiving a copy over
 TCP (zenoh falls back to the network for peers elsewhere). Local subscribers are served in-process
 without copying; remote samples are decoded once (MessagePack + the type named in the attachment) and
-handed to the subscriptions of their topic and to every tap; a malformed sample is counted in
+handed to the subscriptions of their topic and to every tap; a malformed sample (bad payload, nesting
+beyond the codec's depth limit, a crafted array header, an unknown type, a bad attachment) is counted in
 `decode_errors` and dropped — it never takes the receiver down.
 
 For lock-step across processes (fsw.lockstep) the bus counts messages sent per topic and received per
@@ -180,18 +181,23 @@ class ZenohBus(Bus):
                 self._types[type_name_] = cls
             return decode(sample.payload.to_bytes(), cls, where=topic)
         except (MessageDecodeError, TelemetryFileError, ValueError) as exc:
+            self._count_decode_error(topic, str(exc))
+        except Exception as exc:  # anything else a hostile sample provokes is counted the same way
+            self._count_decode_error(topic, f"{type(exc).__name__}: {exc}")
+        return None
+
+    def _count_decode_error(self, topic: str, reason: str) -> None:
+        with self._lock:
             self.decode_errors += 1
-            self.last_decode_error = f"{topic}: {exc}"
-            return None
+            self.last_decode_error = f"{topic}: {reason}"
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         """One remote sample: decode it once, then subscriptions (or the held list), counts, taps, listeners."""
         topic = str(sample.key_expr)[len(self.prefix):]
         try:
             attachment = sample.attachment.to_string() if sample.attachment is not None else ""
-        except ValueError as exc:
-            self.decode_errors += 1
-            self.last_decode_error = f"{topic}: attachment: {exc}"
+        except Exception as exc:  # not UTF-8, or not a string at all
+            self._count_decode_error(topic, f"attachment: {exc}")
             return
         type_name_, _, sender = attachment.partition("|")
         msg = self._decode(topic, sample, type_name_)

@@ -4,12 +4,18 @@ In-process, a message object (and the numpy arrays inside it) is handed to every
 nothing is copied, and arrays are made read-only on publish so no subscriber can change another's view.
 Across processes, `encode`/`decode` use MessagePack with numpy arrays as an extension type (raw bytes,
 decoded without copying). Telemetry uses JSON with a JSON schema derived from the type.
+
+Decoding is a boundary: bytes from another process or from a file are untrusted. Every failure is a
+MessageDecodeError naming the type, the place and the reason (never RecursionError, OverflowError, ...):
+payloads nested deeper than MAX_NESTING_DEPTH are refused before they are decoded, and array headers
+must describe a plain numeric (or non-empty string) dtype whose shape matches the payload bytes exactly.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import re
 import struct
 from typing import Any, ClassVar, TypeVar
 
@@ -18,6 +24,9 @@ import numpy as np
 
 _NDARRAY_EXT = 1
 _HEADER_LEN = struct.Struct("<H")
+MAX_NESTING_DEPTH = 64  # containers inside containers a decoded payload may hold
+MAX_ARRAY_DIMS = 32
+_ARRAY_KINDS = frozenset("biufc")  # bool, signed, unsigned, float, complex; plus non-empty S/U strings
 
 
 class Header(msgspec.Struct, frozen=True, kw_only=True):
@@ -67,7 +76,8 @@ def freeze_arrays(msg: Message) -> None:
 
 
 def _ndarray_to_ext(arr: np.ndarray) -> msgspec.msgpack.Ext:
-    arr = np.ascontiguousarray(arr)
+    if not arr.flags.c_contiguous:  # (np.ascontiguousarray would also turn a 0-d array into 1-d)
+        arr = arr.copy(order="C")
     meta = msgspec.msgpack.encode((arr.dtype.str, arr.shape))
     buf = bytearray(_HEADER_LEN.pack(len(meta)))
     buf += meta
@@ -78,22 +88,49 @@ def _ndarray_to_ext(arr: np.ndarray) -> msgspec.msgpack.Ext:
 def _ext_to_ndarray(code: int, data: memoryview) -> Any:
     if code != _NDARRAY_EXT:
         raise ValueError(f"unknown extension type {code}")
+    if len(data) < _HEADER_LEN.size:
+        raise ValueError(f"array extension of {len(data)} bytes has no header")
     (meta_len,) = _HEADER_LEN.unpack_from(data, 0)
-    dtype_str, shape = msgspec.msgpack.decode(data[2 : 2 + meta_len])
-    if not isinstance(dtype_str, str):
-        raise ValueError(f"array dtype must be a string, got {dtype_str!r}")
-    if not isinstance(shape, list) or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
-                                              for n in shape):
-        raise ValueError(f"array shape must be a list of non-negative integers, got {shape!r}")
-    dtype = np.dtype(dtype_str)
-    if dtype.hasobject:
-        raise ValueError("object arrays are not allowed")
+    if _HEADER_LEN.size + meta_len > len(data):
+        raise ValueError(f"array header of {meta_len} bytes runs past the {len(data)}-byte extension")
+    _check_msgpack_depth(data[2 : 2 + meta_len], limit=2)
+    meta = msgspec.msgpack.decode(data[2 : 2 + meta_len])
+    if not (isinstance(meta, list) and len(meta) == 2):
+        raise ValueError(f"array header must be [dtype, shape], got {meta!r:.80}")
+    dtype = _array_dtype(meta[0])
+    shape = _array_shape(meta[1])
     count = math.prod(shape)
     body = data[2 + meta_len :]
     if len(body) != count * dtype.itemsize:
         raise ValueError(f"array payload has {len(body)} bytes, shape {shape} of {dtype} needs "
                          f"{count * dtype.itemsize}")
-    return np.frombuffer(body, dtype=dtype, count=count).reshape(shape)
+    try:
+        return np.frombuffer(body, dtype=dtype, count=count).reshape(shape)
+    except (ValueError, TypeError, OverflowError, MemoryError) as exc:
+        raise ValueError(f"array of shape {shape} and dtype {dtype}: {exc}") from exc
+
+
+def _array_dtype(dtype_str: Any) -> np.dtype[Any]:
+    """The dtype an array header names: a plain number type, or a string type of non-zero item size
+    (no objects, records, sub-arrays or empty items, whose counts and sizes cannot be checked)."""
+    if not isinstance(dtype_str, str) or len(dtype_str) > 16:
+        raise ValueError(f"array dtype must be a short string, got {dtype_str!r:.40}")
+    try:
+        dtype = np.dtype(dtype_str)
+    except (TypeError, ValueError, OverflowError, SyntaxError) as exc:
+        raise ValueError(f"array dtype {dtype_str!r} is not a numpy dtype: {exc}") from exc
+    plain = dtype.fields is None and dtype.subdtype is None and not dtype.hasobject
+    if not plain or dtype.itemsize == 0 or not (dtype.kind in _ARRAY_KINDS or dtype.kind in "SU"):
+        raise ValueError(f"array dtype {dtype_str!r} is not allowed (plain numbers or non-empty strings only)")
+    return dtype
+
+
+def _array_shape(shape: Any) -> list[int]:
+    if not isinstance(shape, list) or len(shape) > MAX_ARRAY_DIMS or not all(
+            isinstance(n, int) and not isinstance(n, bool) and 0 <= n < 1 << 62 for n in shape):
+        raise ValueError(f"array shape must be a list of at most {MAX_ARRAY_DIMS} non-negative integers "
+                         f"below 2**62, got {shape!r:.80}")
+    return shape
 
 
 def _enc_hook(obj: Any) -> Any:
@@ -109,9 +146,35 @@ def _dec_hook(typ: type, obj: Any) -> Any:
         if isinstance(obj, np.ndarray):
             return obj
         if isinstance(obj, list):
-            return np.asarray(obj)
+            return _list_to_array(obj)
         raise ValueError(f"expected an array, got {type(obj).__name__}")
     raise NotImplementedError(f"cannot decode {typ}")
+
+
+def _list_to_array(obj: list[Any]) -> np.ndarray:
+    """A JSON array (nested lists) as a numpy array. JSON writes NaN and infinity as null, so a null
+    among numbers is NaN; anything that makes an object array (mixed types, ragged rows) is an error."""
+    try:
+        arr = np.asarray(obj)
+        if arr.dtype.hasobject:
+            arr = np.array(obj, dtype=np.float64)
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise ValueError(f"array elements must be numbers in rows of equal length: {exc}") from exc
+    if arr.dtype.kind not in _ARRAY_KINDS and arr.dtype.kind != "U":
+        raise ValueError(f"array elements of dtype {arr.dtype} are not allowed")
+    if arr.dtype.kind == "U" and not all(isinstance(x, str) for x in _leaves(obj)):
+        raise ValueError("array mixes strings with other elements")
+    return arr
+
+
+def _leaves(obj: list[Any]) -> list[Any]:
+    """The non-list items of nested lists (their depth is already bounded)."""
+    out: list[Any] = []
+    todo = [obj]
+    while todo:
+        for item in todo.pop():
+            (todo if isinstance(item, list) else out).append(item)
+    return out
 
 
 def _json_enc_hook(obj: Any) -> Any:
@@ -140,8 +203,11 @@ def decode(data: bytes | memoryview, typ: type[M], where: str = "") -> M:
         decoder = msgspec.msgpack.Decoder(typ, ext_hook=_ext_to_ndarray, dec_hook=_dec_hook)
         _msgpack_decoders[typ] = decoder
     try:
+        if _type_depth(typ) > MAX_NESTING_DEPTH:
+            _check_msgpack_depth(data)
         result: M = decoder.decode(data)
-    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError, struct.error) as exc:
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError, struct.error, OverflowError,
+            RecursionError, MemoryError) as exc:
         raise MessageDecodeError(typ.__name__, str(exc), where) from exc
     return result
 
@@ -162,6 +228,8 @@ def decode_json(data: bytes | str, typ: type[M], where: str = "") -> M:
         decoder = msgspec.json.Decoder(typ, dec_hook=_dec_hook)
         _json_decoders[typ] = decoder
     try:
+        if _type_depth(typ) > MAX_NESTING_DEPTH:
+            check_json_depth(data)
         result: M = decoder.decode(data)
     except msgspec.ValidationError as exc:
         if "got `null`" not in str(exc):
@@ -170,11 +238,111 @@ def decode_json(data: bytes | str, typ: type[M], where: str = "") -> M:
             raw = msgspec.json.decode(data)
             fixed = _nulls_to_nan(raw, _type_info(typ))
             result = msgspec.convert(fixed, typ, dec_hook=_dec_hook)
-        except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc2:
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError, OverflowError,
+                RecursionError, MemoryError) as exc2:
             raise MessageDecodeError(typ.__name__, str(exc2), where) from exc2
-    except (msgspec.DecodeError, ValueError, TypeError) as exc:
+    except (msgspec.DecodeError, ValueError, TypeError, OverflowError, RecursionError, MemoryError) as exc:
         raise MessageDecodeError(typ.__name__, str(exc), where) from exc
     return result
+
+
+@functools.cache
+def _type_depth(typ: type) -> float:
+    """How deeply values of `typ` can nest containers (inf where it holds Any, arrays or itself)."""
+    return _depth_of(msgspec.inspect.type_info(typ), set())
+
+
+def _depth_of(t: msgspec.inspect.Type, open_structs: set[type]) -> float:
+    if isinstance(t, (msgspec.inspect.AnyType, msgspec.inspect.CustomType)):
+        return math.inf
+    if isinstance(t, msgspec.inspect.UnionType):
+        return max(_depth_of(x, open_structs) for x in t.types)
+    if isinstance(t, (msgspec.inspect.StructType, msgspec.inspect.DataclassType, msgspec.inspect.TypedDictType,
+                      msgspec.inspect.NamedTupleType)):
+        cls = t.cls
+        if cls in open_structs:
+            return math.inf
+        open_structs.add(cls)
+        depth = 1 + max((_depth_of(f.type, open_structs) for f in t.fields), default=0)
+        open_structs.discard(cls)
+        return depth
+    if isinstance(t, (msgspec.inspect.ListType, msgspec.inspect.VarTupleType, msgspec.inspect.SetType,
+                      msgspec.inspect.FrozenSetType)):
+        return 1 + _depth_of(t.item_type, open_structs)
+    if isinstance(t, msgspec.inspect.TupleType):
+        return 1 + max((_depth_of(x, open_structs) for x in t.item_types), default=0)
+    if isinstance(t, msgspec.inspect.DictType):
+        return 1 + max(_depth_of(t.key_type, open_structs), _depth_of(t.value_type, open_structs))
+    return 0
+
+
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+_JSON_BRACKETS = bytes(range(256)).translate(None, b"[]{}")
+_BRACKET_STEP = np.zeros(256, dtype=np.int8)
+_BRACKET_STEP[[ord("["), ord("{")]] = 1
+_BRACKET_STEP[[ord("]"), ord("}")]] = -1
+
+
+def check_json_depth(data: bytes | str, limit: int = MAX_NESTING_DEPTH) -> None:
+    """ValueError if the JSON text nests arrays and objects deeper than `limit` (strings ignored)."""
+    raw = data.encode() if isinstance(data, str) else bytes(data)
+    brackets = _JSON_STRING.sub(b"", raw).translate(None, _JSON_BRACKETS)
+    if len(brackets) <= 2 * limit:
+        return
+    depth = np.cumsum(_BRACKET_STEP[np.frombuffer(brackets, dtype=np.uint8)], dtype=np.int64)
+    deepest = int(depth.max())
+    if deepest > limit:
+        raise ValueError(f"payload nests {deepest} levels deep, more than the limit of {limit}")
+
+
+# MessagePack: bytes that follow the type byte (fixed sizes), and the size fields of str/bin/ext.
+_MSGPACK_FIXED = {0xC0: 0, 0xC2: 0, 0xC3: 0, 0xCA: 4, 0xCB: 8, 0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8, 0xD0: 1,
+                  0xD1: 2, 0xD2: 4, 0xD3: 8, 0xD4: 2, 0xD5: 3, 0xD6: 5, 0xD7: 9, 0xD8: 17}
+_MSGPACK_SIZED = {0xC4: (1, 0), 0xC5: (2, 0), 0xC6: (4, 0), 0xC7: (1, 1), 0xC8: (2, 1), 0xC9: (4, 1),
+                  0xD9: (1, 0), 0xDA: (2, 0), 0xDB: (4, 0)}  # size bytes, extra bytes (ext type)
+_MSGPACK_CONTAINERS = {0xDC: (2, 1), 0xDD: (4, 1), 0xDE: (2, 2), 0xDF: (4, 2)}  # size bytes, items per entry
+
+
+def _check_msgpack_depth(data: bytes | memoryview, limit: int = MAX_NESTING_DEPTH) -> None:
+    """ValueError if the MessagePack value nests arrays and maps deeper than `limit`. Walks the item
+    headers only (strings, binaries and extensions are skipped whole); stops quietly at a truncation,
+    which the decoder then reports."""
+    buf = bytes(data)
+    pos, end = 0, len(buf)
+    remaining: list[int] = []  # items left in each open container
+    while pos < end:
+        b = buf[pos]
+        pos += 1
+        items = 0
+        if b <= 0x7F or b >= 0xE0:
+            pass
+        elif b <= 0x8F:
+            items = 2 * (b & 0x0F)
+        elif b <= 0x9F:
+            items = b & 0x0F
+        elif b <= 0xBF:
+            pos += b & 0x1F
+        elif b in _MSGPACK_FIXED:
+            pos += _MSGPACK_FIXED[b]
+        elif b in _MSGPACK_SIZED:
+            size_bytes, extra = _MSGPACK_SIZED[b]
+            pos += size_bytes + extra + int.from_bytes(buf[pos: pos + size_bytes], "big")
+        elif b in _MSGPACK_CONTAINERS:
+            size_bytes, per_entry = _MSGPACK_CONTAINERS[b]
+            items = per_entry * int.from_bytes(buf[pos: pos + size_bytes], "big")
+            pos += size_bytes
+        else:
+            return  # 0xC1, never used: the decoder says so
+        if remaining:
+            remaining[-1] -= 1
+        if items:
+            remaining.append(items)
+            if len(remaining) > limit:
+                raise ValueError(f"payload nests more than {limit} levels deep")
+        while remaining and remaining[-1] == 0:
+            remaining.pop()
+        if not remaining:
+            return  # the value is complete
 
 
 @functools.cache

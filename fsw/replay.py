@@ -288,16 +288,32 @@ def _keyboard(replayer: Replayer) -> threading.Thread | None:
     return thread
 
 
+def print_damage(tf: TelemetryFile) -> bool:
+    """Print a warning line (stderr) for each damaged part of the file read; True when there was any."""
+    for line in tf.damage_warnings():
+        print(line, file=sys.stderr)
+    return bool(tf.damage)
+
+
 def main(args: argparse.Namespace) -> int:
+    """`fsw replay`: 0 when the whole file was played (or re-simulated identically), 1 when the file was
+    damaged (a warning names each damaged chunk and its log-time range) or the re-simulation differed."""
     from bus import create_bus
 
     tf = TelemetryFile(args.file)
     if args.resim:
         from fsw.resim import print_report, resimulate
 
-        report = resimulate(tf)
+        try:
+            report = resimulate(tf)
+        except TelemetryFileError:
+            if print_damage(tf):
+                print(f"fsw replay: cannot re-simulate the damaged file {tf.path}", file=sys.stderr)
+                return 1
+            raise
         print_report(report)
-        return 0 if report.identical else 1
+        damaged = print_damage(tf)
+        return 0 if report.identical and not damaged else 1
     bus = create_bus(args.backend)
     counts: dict[str, int] = {}
 
@@ -323,7 +339,7 @@ def main(args: argparse.Namespace) -> int:
     if tf.stats.recovered:
         print(f"file was damaged: recovered {tf.stats.messages} messages up to the last complete chunk"
               + (f" ({tf.stats.stopped_reason})" if tf.stats.stopped_reason else ""))
-    return 0
+    return 1 if print_damage(tf) else 0
 
 
-__all__ = ["Replayer", "TelemetryFileError", "WallClock", "main", "parse_time", "realtime_priority"]
+__all__ = ["Replayer", "TelemetryFileError", "WallClock", "main", "parse_time", "print_damage", "realtime_priority"]

@@ -36,10 +36,12 @@ class ResimReport:
     missing: dict[str, int] = field(default_factory=dict)
     inputs_fed: int = 0
     hardware: list[str] = field(default_factory=list)
+    damage: list[str] = field(default_factory=list)
 
     @property
     def identical(self) -> bool:
-        return self.first_divergence is None and not self.missing
+        """Every recorded output reproduced, from a file read whole (damage makes the comparison void)."""
+        return self.first_divergence is None and not self.missing and not self.damage
 
 
 def _bytes(msg: Message) -> bytes:
@@ -54,7 +56,9 @@ def resimulate(tf: TelemetryFile, *, hardware: list[str] | None = None,
     """
     run = tf.metadata().get("run")
     if not run or "deployment_toml" not in run:
-        raise TelemetryFileError(f"{tf.path}: no deployment recorded in the file; cannot re-simulate")
+        damaged = "; ".join(d.describe() for d in tf.damage)
+        raise TelemetryFileError(f"{tf.path}: no deployment recorded in the file; cannot re-simulate"
+                                 + (f" (damaged: {damaged})" if damaged else ""))
     recorded_overrides: dict[str, dict[str, Any]] = json.loads(run["overrides"])
     for comp, values in (overrides or {}).items():
         recorded_overrides.setdefault(comp, {}).update(values)
@@ -108,6 +112,7 @@ def resimulate(tf: TelemetryFile, *, hardware: list[str] | None = None,
             if ours[k] != data and report.first_divergence is None:
                 report.first_divergence = Divergence(topic, k, t * 1e-9, data[:300].decode(errors="replace"),
                                                      ours[k][:300].decode(errors="replace"))
+    report.damage = [d.describe() for d in tf.damage]
     return report
 
 
@@ -118,6 +123,8 @@ def print_report(report: ResimReport) -> None:
     if report.identical:
         print("identical: every recorded output was reproduced exactly")
         return
+    if report.damage:
+        print(f"not comparable: the file is damaged in {len(report.damage)} places (see the warnings)")
     if report.first_divergence:
         d = report.first_divergence
         print(f"first divergence: {d.topic} message #{d.index} at t={d.time_s:.3f} s")

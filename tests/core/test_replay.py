@@ -105,7 +105,7 @@ def test_truncated_file_is_recovered_up_to_last_chunk(truncated_toy_mcap):
     assert not tf.seekable
     msgs = list(tf.iter_messages())
     assert 0 < len(msgs) < 1220 and tf.stats.recovered
-    assert main(["replay", str(cut), "--rate", "0"]) == 0
+    assert main(["replay", str(cut), "--rate", "0"]) == 1  # data after the last complete chunk is lost: said so
 
 
 def test_corrupt_file_gives_a_clear_error(tmp_path, capsys):

@@ -13,7 +13,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from fsw.messages import decode_json, encode_json
 from fsw.msgs.core import ClockTick, GroupTiming
-from fsw.telemetry_file import JsonChannelDecoder, TelemetryFile, TelemetryFileError
+from fsw.telemetry_file import JsonChannelDecoder, TelemetryFile
 
 TOPICS = ("/a", "/b", "/c")
 
@@ -94,7 +94,7 @@ def test_nulls_standing_for_nan_decode_as_decode_json_does():
     assert math.isnan(ours.group_max_us) and math.isnan(ours.exec_mean_us["a"]) and ours.exec_mean_us["b"] == 2.0
 
 
-def test_damaged_chunk_in_an_indexed_file_is_a_clear_error(tmp_path):
+def test_damaged_chunk_in_an_indexed_file_is_reported_and_skipped(tmp_path):
     path = write_mcap(tmp_path / "f.mcap", [(i % 3, i) for i in range(300)], chunk_size=4096)
     with path.open("rb") as f:
         first_chunk = make_reader(f).get_summary().chunk_indexes[0]
@@ -102,8 +102,10 @@ def test_damaged_chunk_in_an_indexed_file_is_a_clear_error(tmp_path):
     middle = first_chunk.chunk_start_offset + first_chunk.chunk_length // 2
     data[middle: middle + 64] = bytes(64)
     path.write_bytes(bytes(data))
-    with pytest.raises(TelemetryFileError, match="corrupt"):
-        list(TelemetryFile(path).iter_messages())
+    tf = TelemetryFile(path)
+    got = list(tf.iter_messages())
+    assert [d.chunk for d in tf.damage] == [0] and "chunk 0" in tf.damage_warnings()[0]
+    assert all(ns > first_chunk.message_end_time for _, ns, _ in got) and len(got) > 0
 
 
 def same_as_nulls_to_nan(typ, msg):
