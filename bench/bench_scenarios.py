@@ -1,7 +1,11 @@
 """Closed-loop scenario statistics over seeds: goal reached, collisions, false stops, error, speed.
 
-Each (scenario, seed) is one `fsw run` (reused when its directory already holds a summary.json, so
-bench_loc_scenario.py can read the same runs), on a pool of worker processes. A *false stop* is a stop
+Each (scenario, seed) is one `fsw run`, on a pool of worker processes, run afresh every time (earlier
+outputs in its directory are removed first) unless `--reuse` is given: then a directory that already
+holds a summary.json is read as it is (so bench_loc_scenario.py can read the same runs), and the table
+says how many runs were reused. Outcomes are judged from each summary; a run that fails its checks
+(exit 1: a collision, the goal missed) is a result, any other exit code an error. The first line names
+the commit measured. A *false stop* is a stop
 that nothing real explains: not the goal, not an injected fault whose answer is a stop, and (for the
 safeguard's hazard stops) neither a rock of 0.2 m or more nor a 1.4 m ground patch tilted 20 deg or more
 within 3 m ahead of the true pose near the path. FDIR's stops are false but for its obstacle holds
@@ -15,7 +19,7 @@ Targets (issue #6): on rockfield, default and long over at least 10 seeds, no co
 false stop per 100 m, goal reached; the whole stack at least 20x faster than real time.
 
 Run: ``.venv/bin/python bench/bench_scenarios.py --scenarios rockfield default long --seeds 10
---workers 2 --out /tmp/bench_scenarios``
+--workers 2 --out /tmp/bench_scenarios`` (add ``--reuse`` to read the runs already in --out)
 """
 
 from __future__ import annotations
@@ -34,6 +38,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from fsw.provenance import banner
+from fsw.verdict import run_verdict
+
+RUN_EXIT_CODES = (0, 1)
+"""`fsw run` exit codes that are outcomes (passed, failed its checks); any other is an error of the run."""
+OUTPUTS = ("summary.json", "telemetry.mcap")
 
 HAZARD_HEIGHT_M = 0.2
 """A rock this tall (the rover climbs 0.28 m) justifies a hazard stop when it is ahead, near the path."""
@@ -54,6 +65,7 @@ class RunResult:
     summary: dict[str, Any]
     explained: tuple[str, ...]
     """Per stop in summary["stops"]: what real explains it, "" when nothing does (a false stop)."""
+    reused: bool = False
 
     @property
     def false_stops(self) -> list[dict[str, Any]]:
@@ -158,18 +170,27 @@ def run_dir(out: Path, scenario: str, seed: int) -> Path:
     return out / f"{scenario}-{seed}"
 
 
-def run_one(out: Path, scenario: str, seed: int) -> RunResult:
-    """`fsw run` of (scenario, seed) unless its summary exists, then its summary."""
+def fresh_run(directory: Path, scenario: str, seed: int) -> None:
+    """`fsw run` of (scenario, seed) into `directory`, after removing what an earlier run left there.
+    Exit 0 or 1 is an outcome (read from the summary); any other code, or no summary, raises."""
+    for name in OUTPUTS:
+        (directory / name).unlink(missing_ok=True)
+    completed = subprocess.run([sys.executable, "-m", "fsw.cli", "run", "--scenario", scenario, "--seed", str(seed),
+                                "--out", str(directory), "--no-progress"], capture_output=True, text=True)
+    if completed.returncode not in RUN_EXIT_CODES or not (directory / "summary.json").exists():
+        raise RuntimeError(f"fsw run --scenario {scenario} --seed {seed} failed "
+                           f"(exit {completed.returncode}): {completed.stderr.strip()[-400:]}")
+
+
+def run_one(out: Path, scenario: str, seed: int, *, reuse: bool = False) -> RunResult:
+    """The summary of a fresh `fsw run` of (scenario, seed), or with `reuse` of the one already there."""
     directory = run_dir(out, scenario, seed)
     summary_path = directory / "summary.json"
-    if not summary_path.exists():
-        completed = subprocess.run([sys.executable, "-m", "fsw.cli", "run", "--scenario", scenario, "--seed", str(seed),
-                                    "--out", str(directory), "--no-progress"], capture_output=True, text=True)
-        if completed.returncode != 0 or not summary_path.exists():
-            raise RuntimeError(f"fsw run --scenario {scenario} --seed {seed} failed "
-                               f"(exit {completed.returncode}): {completed.stderr.strip()[-400:]}")
+    reused = reuse and summary_path.exists()
+    if not reused:
+        fresh_run(directory, scenario, seed)
     summary = json.loads(summary_path.read_text())
-    return RunResult(scenario, seed, summary, explain_stops(summary, directory / "telemetry.mcap"))
+    return RunResult(scenario, seed, summary, explain_stops(summary, directory / "telemetry.mcap"), reused)
 
 
 def scenario_seed(scenario: str) -> int:
@@ -179,15 +200,17 @@ def scenario_seed(scenario: str) -> int:
 
 
 def print_table(results: list[RunResult]) -> None:
-    print(f"{'scenario':<10} {'runs':>4} {'goal':>5} {'collisions':>10} {'false stops':>11} {'per 100 m':>9} "
-          f"{'fdir holds':>10} {'error % median':>14} {'worst':>6} {'distance m':>10} {'x realtime':>10}")
+    print(f"{'scenario':<10} {'runs':>4} {'passed':>6} {'goal':>5} {'collisions':>10} {'false stops':>11} "
+          f"{'per 100 m':>9} {'fdir holds':>10} {'error % median':>14} {'worst':>6} {'distance m':>10} "
+          f"{'x realtime':>10}")
     for scenario in dict.fromkeys(r.scenario for r in results):
         rows = [r for r in results if r.scenario == scenario]
         distance = sum(r.summary["distance_m"] for r in rows)
         false_stops = sum(len(r.false_stops) for r in rows)
         holds = sum(is_obstacle_hold(stop) for r in rows for stop in r.summary["stops"])
         errors = [r.summary["position_error_pct"] for r in rows if r.summary["position_error_pct"] is not None]
-        print(f"{scenario:<10} {len(rows):>4} {sum(r.summary['goal_reached'] for r in rows):>5} "
+        print(f"{scenario:<10} {len(rows):>4} {sum(run_passed(r.summary) for r in rows):>6} "
+              f"{sum(r.summary['goal_reached'] for r in rows):>5} "
               f"{sum(r.summary['collisions'] for r in rows):>10} {false_stops:>11} "
               f"{100.0 * false_stops / max(distance, 1e-9):>9.2f} {holds:>10} {statistics.median(errors):>14.2f} "
               f"{max(errors):>6.2f} {distance / len(rows):>10.1f} "
@@ -201,6 +224,16 @@ def print_table(results: list[RunResult]) -> None:
         if not r.summary["goal_reached"]:
             print(f"  goal not reached: {r.scenario} seed {r.seed}: {r.summary['outcome']}, "
                   f"{r.summary['goal_distance_m']} m from the goal")
+        if not run_passed(r.summary):
+            print(f"  run failed its checks: {r.scenario} seed {r.seed}: {'; '.join(run_verdict(r.summary).reasons)}")
+    reused = [r for r in results if r.reused]
+    if reused:
+        print(f"  reused (--reuse): {len(reused)} of {len(results)} runs were read from earlier outputs, not run "
+              f"by this commit")
+
+
+def run_passed(summary: dict[str, Any]) -> bool:
+    return run_verdict(summary).passed
 
 
 def main() -> None:
@@ -209,10 +242,13 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3, help="seeds per scenario, from the scenario's own")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("/tmp/bench_scenarios"))
+    parser.add_argument("--reuse", action="store_true",
+                        help="read runs already in --out (a summary.json there) instead of running them again")
     args = parser.parse_args()
+    print(banner("bench_scenarios"), flush=True)
     jobs = [(s, scenario_seed(s) + k) for s in args.scenarios for k in range(args.seeds)]
     with ThreadPoolExecutor(max_workers=args.workers) as pool:
-        results = list(pool.map(lambda job: run_one(args.out, *job), jobs))
+        results = list(pool.map(lambda job: run_one(args.out, *job, reuse=args.reuse), jobs))
     print_table(results)
 
 

@@ -3,8 +3,10 @@ Dask cluster, each run a full scenario through the same code as `fsw run`; one t
 
 Each run injects one fault into a copy of the base scenario (its own faults removed) and is judged on
 its summary: was the fault detected (a `/fdir/detections` entry of the same kind after it started), how
-fast, which response won, did the mission succeed, collisions, telemetry lost (published - logged).
-Nominal runs (no fault) check that FDIR does not trigger.
+fast, which response won, did the mission succeed, collisions, telemetry lost (published - logged), and
+the run's own verdict (`run_passed`, `run_reasons`: fsw.verdict, as `fsw run` exits). A run that fails
+its checks is a result of the campaign, not an error of it. Nominal runs (no fault) check that FDIR does
+not trigger.
 
 Detection latency is measured from the injection, in seconds and in the units of the targets: camera
 frames (the simulator's NavCam rate) and control cycles (the rate group of the FDIR manager). For a
@@ -44,6 +46,7 @@ from fsw import deployment as deployment_mod
 from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError, check_at_least, check_duration
 from fsw.msgs.core import TelemetryFrame
 from fsw.runtime import System, write_summary
+from fsw.verdict import run_verdict
 
 # One representative fault per kind: when, where, how strong, which FDIR responses answer it right, and
 # (`detect_as`) which FDIR fault labels count as detecting it: FDIR isolates a symptom (a crashed
@@ -263,9 +266,10 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     system.bus.tap(tap.record)
     started = time.perf_counter()
     try:
-        summary = system.run(spec.duration_s if spec.duration_s is not None else prepared.time_limit_s)
+        system.run(spec.duration_s if spec.duration_s is not None else prepared.time_limit_s)
     finally:
         system.close()
+    summary = system.summary()
     write_summary(summary, out)
     breach_s, raw_breach_s = _breach_times(spec, summary, table, tap.frames)
     return judge(spec, summary, time.perf_counter() - started,
@@ -299,6 +303,7 @@ def judge(spec: RunSpec, summary: dict[str, Any], wall_s: float, timing: RunTimi
     latency_frames = _in_units(latency, timing.frame_hz)
     breach_cycles = _in_units(breach, timing.control_hz)
     response = match["response"] if match is not None else None
+    verdict = run_verdict(summary)
     responses_seen = sorted({d["response"] for d in summary.get("detections", [])})
     nominal = spec.kind == "nominal"
     return {
@@ -319,6 +324,7 @@ def judge(spec: RunSpec, summary: dict[str, Any], wall_s: float, timing: RunTimi
         "goal_reached": summary["goal_reached"], "outcome": summary.get("outcome", ""),
         "collisions": summary["collisions"],
         "telemetry_lost": summary["messages_published"] - summary["messages_logged"] - summary["messages_excluded"],
+        "run_passed": verdict.passed, "run_reasons": list(verdict.reasons),
         "position_error_pct": summary.get("position_error_pct"),
         "distance_m": summary.get("distance_m"),
         "wall_s": round(wall_s, 2), "sim_time_s": summary["sim_time_s"],

@@ -15,6 +15,16 @@ namespace with nothing but loopback: their frames are then counted and released 
 `python -m fsw.node --deployment FILE [--scenario S] [--duration D] --out DIR [--netns]` starts every
 part in its own `fsw node` process (`--netns`: all inside a new network namespace with only loopback
 and a multicast route on it) and waits for them (`launch_parts`).
+
+Exit codes are the run verdict's (fsw.verdict). The part without components owns the run's summary and
+judges the whole run (collisions, goal, every component as the health reports show it, every message
+that reached it logged, every stepping part finished: the leader stopped, each follower answered its
+last `go`); a stepping part judges what it holds (its components, its recording, lock-step). SIGINT,
+SIGTERM and SIGHUP stop a part as they stop `fsw run` (a stepping part stops stepping and says so to the
+ground in a `part_interrupted` event, the clock leader's stop ends the run everywhere; the ground waits
+up to SIGNAL_GRACE_S for the leader's stop, then writes what it has) and it exits 128 + the signal's
+number; so does the ground when a part it heard from was interrupted. `--all` forwards those signals to
+every part and returns the worst (highest) exit code of its parts.
 """
 
 from __future__ import annotations
@@ -22,6 +32,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
+import signal
 import socket
 import subprocess
 import sys
@@ -38,11 +49,16 @@ from bus.can.gateway import CanGateway, CanGatewayParams
 from bus.zenoh_bus import ZenohBus
 from fsw import deployment as deployment_mod
 from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError, check_at_least, check_duration, resolve_deployment
+from fsw.context import EVENTS_TOPIC
 from fsw.deployment import Deployment
-from fsw.lockstep import GO_TOPIC, STOP_TICK, CanLedger, LockstepClock, LockstepTimeout
-from fsw.msgs.core import ClockTick
-from fsw.runtime import System, write_summary
-from fsw.scheduler import COMMAND_TOPIC, FAULT_PORT_TOPIC
+from fsw.lockstep import DONE_TOPIC, GO_TOPIC, STOP_TICK, CanLedger, LockstepClock, LockstepTimeout
+from fsw.messages import Header
+from fsw.msgs.core import ClockTick, Event, Severity
+from fsw.msgs.foxglove import Time
+from fsw.runtime import STOP_SIGNALS, StopOnSignal, System, with_verdict, write_summary_or_say_why
+from fsw.scheduler import COMMAND_TOPIC, FAULT_PORT_TOPIC, FRAMEWORK
+from fsw.summary import INTERRUPTED_EVENT
+from fsw.verdict import SIGNAL_EXIT_BASE, run_verdict
 
 INTAKE_TOPICS = (COMMAND_TOPIC, FAULT_PORT_TOPIC)
 """Topics the scheduler takes before a tick's rate groups run: a follower holds them back one tick."""
@@ -175,6 +191,8 @@ def for_part(dep: Deployment, part: str) -> Deployment:
 # still be on their way to the recorder.
 SETTLE_S = 0.2
 GROUND_GRACE_S = 0.3
+SIGNAL_GRACE_S = 5.0
+"""After a signal, how long the ground waits for the clock leader's stop before it writes what it has."""
 
 
 class PeerWatch:
@@ -254,64 +272,138 @@ def main(args: argparse.Namespace) -> int:
         bus.close()
         return EXIT_FAILED
     time.sleep(SETTLE_S)
-    code = EXIT_OK
-    try:
-        system.run(duration)
-        clock.finish(system.scheduler.tick - 1)
-        time.sleep(SETTLE_S)
-    except LockstepTimeout as exc:
-        print(f"part {part.name}: stopped: {exc}", flush=True)
-        clock.finish(-1)
-        code = EXIT_FAILED
-    finally:
+    run_errors: list[str] = []
+
+    def announce_running(tick: int) -> None:
+        if tick == 1:
+            print(f"part {part.name}: running (SIGINT, SIGTERM or SIGHUP stops it and writes its outputs)",
+                  flush=True)
+
+    with system.stop_on_signals():
+        try:
+            system.run(duration, on_tick=announce_running)
+            if system.signal is not None:
+                announce_interrupted(system, part.name)
+            clock.finish(system.scheduler.tick - 1)
+            time.sleep(SETTLE_S)
+        except LockstepTimeout as exc:
+            print(f"part {part.name}: stopped: {exc}", flush=True)
+            clock.finish(-1)
+            run_errors.append(f"lock-step stopped: {exc}")
+        finally:
+            system.close()
         summary = system.summary()
+        if part.record:
+            summary["messages_published"] += bus.received_remote + bus.decode_errors
+        summary["run_errors"] = run_errors
         summary["lockstep"] = {"waited_s": round(clock.waited_s, 3),
                                "can_frames": {c.key: {"sent": c.sent, "received": c.peer_received,
                                                       "echoes_dropped": c.echoes_dropped,
                                                       "unreadable": c.unreadable} for c in ledgers},
                                "shm_payloads": bus.shm.sent if bus.shm else 0}
-        system.close()
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        write_summary(summary, out)
-    print(f"part {part.name}: {system.scheduler.tick} ticks in {summary['wall_time_s']} s wall "
-          f"(x{summary['realtime_factor']}), waited {clock.waited_s:.2f} s for peers, "
-          f"stop: {system.scheduler.stop_reason or 'duration'}", flush=True)
-    return code
+        with_verdict(summary, mission=False)
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            write_summary_or_say_why(summary, out, mission=False)
+        print(f"part {part.name}: {system.scheduler.tick} ticks in {summary['wall_time_s']} s wall "
+              f"(x{summary['realtime_factor']}), waited {clock.waited_s:.2f} s for peers, "
+              f"stop: {system.scheduler.stop_reason or 'duration'}", flush=True)
+        verdict = run_verdict(summary, mission=False)
+        print(verdict.line(), flush=True)
+    return verdict.exit_code
+
+
+def announce_interrupted(system: System, part: str) -> None:
+    """Tell the recording part that a signal stopped this part (a FATAL `part_interrupted` event), so the
+    run's summary says the run was interrupted even when the recording part itself got no signal."""
+    assert system.signal is not None
+    name = system.signal.name
+    time_ns = system.scheduler.tick * system.scheduler.base_period_ns
+    system.bus.publish(EVENTS_TOPIC, Event(
+        header=Header(seq=1, stamp_ns=time_ns, source=FRAMEWORK), timestamp=Time.from_ns(time_ns),
+        level=Severity.FATAL.log_level, message=f"part '{part}' stopped by {name}", name=FRAMEWORK,
+        severity=Severity.FATAL.name, event_id=INTERRUPTED_EVENT, args={"part": part, "signal": name}))
+
+
+class ClockWatch:
+    """The ground's view of the lock-step clock: the leader's last `go`, its stop, and each follower's
+    last `done`, so that it tells a part that finished the run from one that was lost during it."""
+
+    def __init__(self, leader: str, followers: set[str]) -> None:
+        self.leader = leader
+        self.followers = followers
+        self.stopped = threading.Event()
+        self.last_go = -1
+        self.done: dict[str, int] = {}
+
+    def record(self, topic: str, msg: Any) -> None:
+        if not isinstance(msg, ClockTick):
+            return
+        if topic == GO_TOPIC:
+            if msg.tick == STOP_TICK:
+                self.stopped.set()
+            else:
+                self.last_go = max(self.last_go, msg.tick)
+        elif topic == DONE_TOPIC:
+            source = msg.header.source
+            self.done[source] = max(self.done.get(source, -1), msg.tick)
+
+    def unfinished(self) -> list[str]:
+        """Parts that did not finish: the leader without a stop, a follower that did not answer its last `go`."""
+        late = sorted(f for f in self.followers if self.done.get(f, -1) < self.last_go)
+        return ([self.leader] if self.leader and not self.stopped.is_set() else []) + late
 
 
 def _ground(dep: Deployment, name: str, bus: ZenohBus, watch: PeerWatch, out: Path | None, label: str,
             seed: int) -> int:
     """Passive part: record, watch liveliness, stop when the leader says so or every peer is gone."""
     system = System(dep, seed=seed, out_dir=out, bus=bus, components=[], record=True, label=label)
-    stopped = threading.Event()
-    last_tick = [0]
-
-    def on_clock(topic: str, msg: Any) -> None:
-        if topic == GO_TOPIC and isinstance(msg, ClockTick):
-            if msg.tick == STOP_TICK:
-                stopped.set()
-            else:
-                last_tick[0] = msg.tick
-
-    bus.tap(on_clock)
+    leader = next((p.name for p in dep.spec.parts if p.clock_leader), "")
+    clock = ClockWatch(leader, {p.name for p in dep.spec.parts if p.components and p.name != leader})
+    bus.tap(clock.record)
     bus.announce(name)
     if not wait_for_peers(name, watch):
         system.close()
         return EXIT_FAILED
-    leader = next((p.name for p in dep.spec.parts if p.clock_leader), "")
-    while not stopped.wait(0.05):
-        if (watch.lost and not watch.alive) or any(n == leader for n, _ in watch.lost):
-            break
-    time.sleep(GROUND_GRACE_S)
-    system.scheduler.tick = last_tick[0] + 1
+    signalled: list[float] = []
+    with StopOnSignal(lambda why: signalled.append(time.monotonic())) as stopper:
+        while not clock.stopped.wait(0.05):
+            if (watch.lost and not watch.alive) or any(n == leader for n, _ in watch.lost):
+                break
+            if signalled and time.monotonic() - signalled[0] > SIGNAL_GRACE_S:
+                break
+        time.sleep(GROUND_GRACE_S)
+        stopper.finalising()
+        system.signal = stopper.received
+        system.scheduler.tick = clock.last_go + 1
+        system.close()
+        summary = ground_summary(system, bus, watch, clock)
+        if out is not None:
+            write_summary_or_say_why(summary, out)
+            print(f"telemetry: {out / 'telemetry.mcap'}\nsummary:   {out / 'summary.json'}")
+        verdict = run_verdict(summary)
+        print(verdict.line(), flush=True)
+    return verdict.exit_code
+
+
+def ground_summary(system: System, bus: ZenohBus, watch: PeerWatch, clock: ClockWatch) -> dict[str, Any]:
+    """The run's summary as the recording part without components sees it, judged: components from the
+    last health reports, messages published = those that reached it (decode failures included), and the
+    stepping parts that did not finish the run (`parts_lost`)."""
+    heard = [name for _, name in system.probe.interruptions if name in signal.Signals.__members__]
+    if system.signal is None and heard:
+        system.signal = signal.Signals[heard[0]]
     summary = system.summary()
+    summary["interrupted_parts"] = [{"part": part, "signal": name} for part, name in system.probe.interruptions]
+    summary["components"] = system.probe.components_from_health()
+    summary["messages_received_remote"] = bus.received_remote
+    summary["decode_errors"] = bus.decode_errors
+    summary["messages_published"] = bus.total_published() + bus.received_remote + bus.decode_errors
     summary["nodes_lost"] = [{"node": n, "t_wall": t} for n, t in watch.lost]
-    system.close()
-    if out is not None:
-        write_summary(summary, out)
-        print(f"telemetry: {out / 'telemetry.mcap'}\nsummary:   {out / 'summary.json'}")
-    return EXIT_OK if stopped.is_set() else EXIT_FAILED
+    summary["parts_lost"] = clock.unfinished()
+    summary["run_errors"] = [] if clock.stopped.is_set() or system.signal is not None else [
+        "the clock leader never stopped the run"]
+    return with_verdict(summary)
 
 
 def launch_parts(deployment: str, out: Path, *, scenario: str | None = None, seed: int | None = None,
@@ -335,15 +427,45 @@ def launch_parts(deployment: str, out: Path, *, scenario: str | None = None, see
         log.close()
     deadline = time.monotonic() + timeout_s
     codes: dict[str, int] = {}
-    try:
-        for name, proc in procs.items():
-            codes[name] = proc.wait(timeout=max(1.0, deadline - time.monotonic()))
-    finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+    with forward_signals(list(procs.values())):
+        try:
+            for name, proc in procs.items():
+                codes[name] = exit_code_of(proc.wait(timeout=max(1.0, deadline - time.monotonic())))
+        finally:
+            for proc in procs.values():
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
     return codes
+
+
+def exit_code_of(returncode: int) -> int:
+    """A child's exit code as a shell reports it: 128 + N for a child killed by signal N."""
+    return SIGNAL_EXIT_BASE - returncode if returncode < 0 else returncode
+
+
+class forward_signals:  # noqa: N801 (used as a context manager, like contextlib's)
+    """While active (main thread only), SIGINT, SIGTERM and SIGHUP are passed on to each running child."""
+
+    def __init__(self, procs: list[subprocess.Popen[bytes]]) -> None:
+        self.procs = procs
+        self._previous: dict[signal.Signals, Any] = {}
+
+    def __enter__(self) -> forward_signals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._forward)
+        return self
+
+    def _forward(self, signum: int, frame: Any) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signum)
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
 
 
 def _launch_main(argv: list[str]) -> int:
@@ -379,7 +501,7 @@ def launch_all(args: argparse.Namespace) -> int:
     for name, code in codes.items():
         print(f"part {name}: exit {code}, log {out / (name + '.log')}")
     print(f"all parts done in {wall:.1f} s wall")
-    return EXIT_OK if all(code == 0 for code in codes.values()) else EXIT_FAILED
+    return max(codes.values(), default=EXIT_OK)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,8 @@
-"""`fsw run`: assemble a deployment (with a scenario's simulator when given), run it, write outputs."""
+"""`fsw run`: assemble a deployment (with a scenario's simulator when given), run it, write outputs, and
+exit with the run's verdict (fsw.verdict): 0 passed, 1 failed its checks, 128 + N after signal N.
+
+The first line once the run is stepping says so (`<label>: running ...`); the last line is the verdict.
+"""
 
 from __future__ import annotations
 
@@ -11,8 +15,9 @@ from typing import Any
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fsw import deployment as deployment_mod
-from fsw.cli import EXIT_OK, UsageError, _parse_set, check_at_least, check_duration, resolve_deployment
-from fsw.runtime import System, write_summary
+from fsw.cli import UsageError, _parse_set, check_at_least, check_duration, resolve_deployment
+from fsw.runtime import System, write_summary_or_say_why
+from fsw.verdict import run_verdict
 
 
 def _scenario_setup(name: str, seed: int | None) -> Any:
@@ -58,33 +63,47 @@ def run(args: argparse.Namespace) -> int:
         live = importlib.import_module("fsw.foxglove_live").LiveServer(port=args.foxglove_port)
         system.bus.tap(live.record)
         print(f"Foxglove: connect to ws://127.0.0.1:{live.port}")
-    try:
-        summary = _run_with_progress(system, duration, show=not args.no_progress)
-    finally:
-        system.close()
-        if live is not None:
-            live.close()
-    summary_path = write_summary(summary, out)
-    mcap_path = out / "telemetry.mcap"
-    print(f"telemetry: {mcap_path}")
-    print(f"summary:   {summary_path}")
-    print(_one_line(summary))
-    return EXIT_OK
+    with system.stop_on_signals():
+        try:
+            _run_with_progress(system, duration, show=not args.no_progress)
+        finally:
+            system.close()
+            if live is not None:
+                live.close()
+        summary = system.summary()
+        summary_path = write_summary_or_say_why(summary, out)
+        print(f"telemetry: {out / 'telemetry.mcap'}")
+        print(f"summary:   {summary_path or 'not written (see below)'}")
+        print(_one_line(summary))
+        verdict = run_verdict(summary)
+        print(verdict.line(), flush=True)
+    return verdict.exit_code
 
 
-def _run_with_progress(system: System, duration: float, *, show: bool) -> dict[str, Any]:
+def _started_line(system: System) -> str:
+    return f"{system.label}: running (SIGINT, SIGTERM or SIGHUP stops it and writes the outputs)"
+
+
+def _run_with_progress(system: System, duration: float, *, show: bool) -> None:
     if not show:
-        return system.run(duration)
+        def announce(tick: int) -> None:
+            if tick == 1:
+                print(_started_line(system), flush=True)
+
+        system.run(duration, on_tick=announce)
+        return
     ticks_per_update = max(1, round(system.scheduler.base_rate_hz / 4))
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/"
                   "{task.total:.0f} s sim"), TimeRemainingColumn(), transient=True) as progress:
         task = progress.add_task(system.label, total=duration)
 
         def on_tick(tick: int) -> None:
+            if tick == 1:
+                progress.console.print(_started_line(system))
             if tick % ticks_per_update == 0:
                 progress.update(task, completed=tick / system.scheduler.base_rate_hz)
 
-        return system.run(duration, on_tick=on_tick)
+        system.run(duration, on_tick=on_tick)
 
 
 def _one_line(s: dict[str, Any]) -> str:

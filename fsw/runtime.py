@@ -1,13 +1,25 @@
 """The composition root of a run: a validated deployment becomes a bus, a scheduler, components, a
-recorder and a mission probe; `run` drives it and returns the summary."""
+recorder and a mission probe; `run` drives it and returns the summary, which carries the run's verdict.
+
+SIGINT, SIGTERM and SIGHUP (under `System.stop_on_signals()`, in the main thread) request a stop of the run
+after the current tick, so the recorder finalises the MCAP and the summary is written as after any other
+stop; a second signal while the run is still stepping interrupts it at once (KeyboardInterrupt), and one
+that comes after the run has ended is ignored, so finalising is never cut short. A recorder failure (a
+full disk) requests a stop too, naming the path.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import platform
+import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import FrameType, TracebackType
 from typing import Any
 
 from bus import Bus, create_bus
@@ -17,6 +29,45 @@ from fsw.recorder import McapRecorder
 from fsw.scheduler import Scheduler
 from fsw.security import CommandAuthenticator, load_keys
 from fsw.summary import MissionProbe
+from fsw.verdict import RECORDER_STOP, run_verdict
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class StopOnSignal:
+    """While active (a context manager), SIGINT, SIGTERM and SIGHUP call `request_stop` with the signal's
+    name; a second one raises KeyboardInterrupt until `finalising()` is called, after which signals are
+    ignored. Does nothing outside the main thread (Python delivers signals there only)."""
+
+    def __init__(self, request_stop: Callable[[str], None]) -> None:
+        self._request_stop = request_stop
+        self.received: signal.Signals | None = None
+        self._finalising = False
+        self._previous: dict[signal.Signals, Any] = {}
+
+    def __enter__(self) -> StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self._finalising:
+            return
+        if self.received is not None:
+            raise KeyboardInterrupt(f"second signal ({signal.Signals(signum).name}) during the run")
+        self.received = signal.Signals(signum)
+        self._request_stop(f"signal {self.received.name}")
+
+    def finalising(self) -> None:
+        """The run has ended: from now on, signals neither stop nor interrupt (the outputs are being written)."""
+        self._finalising = True
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
 
 
 class System:
@@ -51,7 +102,7 @@ class System:
             r = spec.recorder
             self.recorder = McapRecorder(self.out_dir / "telemetry.mcap", compression=r.compression,
                                          chunk_size=r.chunk_size, flush_interval_s=r.flush_interval_s,
-                                         exclude=r.exclude,
+                                         exclude=r.exclude, on_failure=self._recorder_failed,
                                          metadata={"deployment": spec.name, "seed": str(self.seed),
                                                    "label": self.label, "deployment_toml": deployment.text,
                                                    "overrides": json.dumps(deployment.overrides),
@@ -64,21 +115,36 @@ class System:
             self.scheduler.add(plan.build(), group=plan.group, inputs=plan.inputs, outputs=plan.outputs,
                                restart=plan.restart, factory=plan.build)
         self.wall_time_s = 0.0
+        self.interrupted = False
+        self.signal: signal.Signals | None = None
+        self.stopper: StopOnSignal | None = None
+
+    def _recorder_failed(self, message: str) -> None:
+        """The recorder's first fatal error (e.g. a full disk): stop the run safely, naming the path."""
+        self.scheduler.request_stop(f"{RECORDER_STOP}: {message}")
+
+    def stop_on_signals(self) -> StopOnSignal:
+        """A context manager under which SIGINT/SIGTERM/SIGHUP stop this run (see the module docstring)."""
+        self.stopper = StopOnSignal(self.scheduler.request_stop)
+        return self.stopper
 
     def run(self, duration_s: float | None = None, *, on_tick: Callable[[int], None] | None = None) -> dict[str, Any]:
-        """Run until the duration (default: the deployment's), a stop request, or Ctrl-C; then summarise."""
+        """Run until the duration (default: the deployment's), a stop request, a signal or Ctrl-C; then
+        summarise (call `summary()` again after `close()` for the final recorder counts)."""
         duration = self.deployment.spec.duration_s if duration_s is None else duration_s
         start = time.perf_counter()
-        interrupted = False
         try:
             self.scheduler.run(duration, on_tick=on_tick)
         except KeyboardInterrupt:
-            interrupted = True
+            self.interrupted = True
         finally:
             self.wall_time_s = time.perf_counter() - start
-        summary = self.summary()
-        summary["interrupted"] = interrupted
-        return summary
+            if self.stopper is not None:
+                self.stopper.finalising()
+                self.signal = self.stopper.received
+        if self.interrupted and self.signal is None:
+            self.signal = signal.SIGINT
+        return self.summary()
 
     def close(self) -> None:
         """Release components' resources (those with a `close()`: CAN buses, files), the recorder, the bus."""
@@ -94,7 +160,8 @@ class System:
         sched = self.scheduler
         sim_time = sched.tick * sched.base_period_ns * 1e-9
         published = self.bus.total_published()
-        logged = self.recorder.logged if self.recorder else 0
+        recorder = self.recorder
+        logged = recorder.logged if recorder else 0
         out: dict[str, Any] = {
             "scenario": self.label,
             "deployment": self.deployment.spec.name,
@@ -108,8 +175,11 @@ class System:
         out.update({
             "messages_published": published,
             "messages_logged": logged,
-            "messages_excluded": self.recorder.skipped if self.recorder else 0,
-            "recorder_errors": dict(self.recorder.errors) if self.recorder else {},
+            "messages_excluded": recorder.skipped if recorder else 0,
+            "messages_lost": recorder.lost if recorder else 0,
+            "recording": recorder is not None,
+            "recorder_failure": recorder.failure if recorder else None,
+            "recorder_errors": dict(recorder.errors) if recorder else {},
             "messages_dropped": self.bus.dropped_by_subscriber(),
             "deadline_misses": sched.total_overruns,
             "events_suppressed": sched.throttle.total_suppressed(),
@@ -120,11 +190,41 @@ class System:
                                   "exec_max_us": round(r.stats.max_ns / 1e3, 1), "last_error": r.last_error}
                            for name, r in sched.runners.items()},
             "host": platform.node(),
+            "interrupted": self.interrupted or self.signal is not None,
+            "signal": self.signal.name if self.signal is not None else None,
         })
-        return out
+        return with_verdict(out)
+
+
+def with_verdict(summary: dict[str, Any], *, mission: bool = True) -> dict[str, Any]:
+    """The summary with its `verdict` ({passed, reasons}) and `exit_code` (fsw.verdict), judged now."""
+    verdict = run_verdict(summary, mission=mission)
+    summary["verdict"] = verdict.as_dict()
+    summary["exit_code"] = verdict.exit_code
+    return summary
 
 
 def write_summary(summary: dict[str, Any], out_dir: Path) -> Path:
+    """Write `out_dir/summary.json` whole or not at all (through a temporary file and a rename), so a
+    full disk leaves no empty or cut summary; OSError (with the path) when it cannot be written."""
     path = out_dir / "summary.json"
-    path.write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    partial = out_dir / "summary.json.partial"
+    try:
+        partial.write_text(json.dumps(summary, indent=2, default=str) + "\n")
+        os.replace(partial, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
     return path
+
+
+def write_summary_or_say_why(summary: dict[str, Any], out_dir: Path, *, mission: bool = True) -> Path | None:
+    """`write_summary`, or (on a full disk, say) None with the reason added to the summary's
+    `run_errors` and its verdict judged again: a run whose summary is lost has not passed."""
+    try:
+        return write_summary(summary, out_dir)
+    except OSError as exc:
+        summary.setdefault("run_errors", []).append(f"summary {exc.filename}: not written: {exc.strerror}")
+        with_verdict(summary, mission=mission)
+        return None

@@ -122,9 +122,11 @@ def test_killed_flight_process_is_reported_and_the_telemetry_so_far_is_readable(
     flight.send_signal(signal.SIGKILL)
     read_until(ground, "node 'flight' lost")
     assert hw.wait(timeout=30) != 0, hw.stdout.read() if hw.stdout else ''
-    assert ground.wait(timeout=30) == 0
+    assert ground.wait(timeout=30) == 1
     summary = json.loads((tmp_path / "ground" / "summary.json").read_text())
-    assert [lost["node"] for lost in summary["nodes_lost"]][:1] == ["flight"]
+    assert "flight" in [lost["node"] for lost in summary["nodes_lost"]]
+    assert summary["parts_lost"] == ["flight"]
+    assert summary["verdict"]["reasons"] == ["part 'flight' did not finish the run"]
     tf = TelemetryFile(tmp_path / "ground" / "telemetry.mcap")
     assert sum(1 for _ in tf.iter_messages(topics={"/counter/count"})) > 100
 

@@ -151,8 +151,10 @@ def health(mcap: Path) -> list[tuple[int, list[bytes]]]:
 
 
 def run_single(out: Path, scenario: str, seconds: float) -> dict[str, Any]:
-    subprocess.run([sys.executable, "-m", "fsw.cli", "run", "--scenario", scenario, "--duration", str(seconds),
-                    "--out", str(out), "--no-progress"], cwd=ROOT, check=True, capture_output=True, timeout=600)
+    """One process, cut short: the goal is not reached, so the run exits 1 (fsw.verdict) with its summary."""
+    done = subprocess.run([sys.executable, "-m", "fsw.cli", "run", "--scenario", scenario, "--duration", str(seconds),
+                           "--out", str(out), "--no-progress"], cwd=ROOT, capture_output=True, timeout=600)
+    assert done.returncode == 1, done.stdout.decode()[-2000:] + done.stderr.decode()[-2000:]
     return dict(json.loads((out / "summary.json").read_text()))
 
 
@@ -185,7 +187,7 @@ def single_default(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict
 def test_default_scenario_split_over_three_processes_matches_one_process(tmp_path, single_default):
     codes = launch_parts(str(split_file(tmp_path, "sil_split")), tmp_path / "split", scenario="default",
                          duration=SIM_SECONDS, timeout_s=600)
-    assert codes == {"ground": 0, "flight": 0, "sim": 0}, (tmp_path / "split" / "sim.log").read_text()
+    assert codes == {"ground": 1, "flight": 0, "sim": 0}, (tmp_path / "split" / "sim.log").read_text()
     single_out, single = single_default
     assert single["sim_time_s"] == SIM_SECONDS and single["distance_m"] > 1.0
     assert_same_run(single_out, single, tmp_path / "split")
@@ -207,7 +209,7 @@ end_s = 1.5
     assert single["components"]["loc"]["failures"] == 1 and single["components"]["loc"]["restarts"] == 1
     codes = launch_parts(str(split_file(tmp_path, "sil_split")), tmp_path / "split", scenario=str(path),
                          duration=3.0, timeout_s=600)
-    assert codes == {"ground": 0, "flight": 0, "sim": 0}, (tmp_path / "split" / "flight.log").read_text()
+    assert codes == {"ground": 1, "flight": 0, "sim": 0}, (tmp_path / "split" / "flight.log").read_text()
     assert_same_run(tmp_path / "single", single, tmp_path / "split")
 
 
@@ -237,7 +239,7 @@ def test_default_scenario_with_can_across_processes_matches_one_process(tmp_path
                           str(split_file(tmp_path, "sil_split_can")), "--scenario", "default",
                           "--duration", str(SIM_SECONDS), "--out", str(tmp_path / "split")],
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stdout + run.stderr + (tmp_path / "split" / "sim.log").read_text()
+    assert run.returncode == 1, run.stdout + run.stderr + (tmp_path / "split" / "sim.log").read_text()
     parts = part_summaries(tmp_path / "split")
     key = "can:239.74.163.10:43120"
     sim, flight = parts["sim"]["lockstep"]["can_frames"][key], parts["flight"]["lockstep"]["can_frames"][key]
