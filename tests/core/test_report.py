@@ -1,4 +1,5 @@
-"""`fsw report`: files exist and hold the right numbers; CSV export; the page in headless chromium."""
+"""`fsw report` on a run without a simulator (the toy deployment): files exist and hold the right numbers;
+CSV export; the page (with its plots empty) in headless chromium; a truncated file."""
 
 from __future__ import annotations
 
@@ -23,8 +24,7 @@ def report_dir(tmp_path_factory) -> tuple[Path, Path]:
 
 def test_report_files_and_numbers(report_dir):
     run, rep = report_dir
-    for name in ("index.html", "summary.json", "trajectory.png", "position_error.png", "slip.png", "timeline.png",
-                 "timing.png", "counter_count.csv"):
+    for name in ("index.html", "summary.json", "counter_count.csv"):
         assert (rep / name).stat().st_size > 0, name
     summary = json.loads((rep / "summary.json").read_text())
     recorded = json.loads((run / "summary.json").read_text())
@@ -34,12 +34,26 @@ def test_report_files_and_numbers(report_dir):
         rows = list(csv.DictReader(f))
     assert len(rows) == 500 and rows[0]["header.source"] == "counter"
     assert float(rows[10]["log_time_s"]) == pytest.approx(0.1)
+    assert {k: summary["verdict"][k] for k in ("passed", "reasons")} == recorded["verdict"]
+    assert '<a href="counter_count.csv">' in (rep / "index.html").read_text()
 
 
 def test_unknown_csv_topic_is_refused(report_dir, capsys):
     run, rep = report_dir
     assert main(["report", str(run / "telemetry.mcap"), "--out", str(rep / "x"), "--csv", "/nope"]) == 2
     assert "no such topic" in capsys.readouterr().err
+
+
+def test_a_baseline_that_is_not_a_recording_is_refused(report_dir, tmp_path, capsys):
+    run, _ = report_dir
+    not_mcap = tmp_path / "notes.mcap"
+    not_mcap.write_text("not telemetry")
+    for baseline in (not_mcap, tmp_path / "missing.mcap"):
+        code = main(["report", str(run / "telemetry.mcap"), "--out", str(tmp_path / "rep"),
+                     "--baseline", str(baseline)])
+        assert code == 2
+        assert str(baseline) in capsys.readouterr().err
+    assert not (tmp_path / "rep").exists()
 
 
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
@@ -56,12 +70,14 @@ def test_page_loads_in_headless_chromium_without_console_errors(report_dir):
         page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: problems.append(str(e)))
         page.goto((rep / "index.html").as_uri())
-        page.wait_for_load_state("load")
-        sizes = page.evaluate("Array.from(document.images).map(i => [i.complete, i.naturalWidth])")
+        page.wait_for_function("() => window.Bokeh !== undefined && Bokeh.documents.length > 0 "
+                               "&& Bokeh.documents[0].is_idle", timeout=60_000)
+        verdict = page.locator("#verdict").inner_text()
+        roots = page.evaluate("Bokeh.documents[0].roots().length")
         page.screenshot(path=str(rep / "screenshot.png"), full_page=True)
         browser.close()
     assert problems == []
-    assert len(sizes) == 5 and all(ok and width > 100 for ok, width in sizes)
+    assert "PASSED" in verdict and roots == 6
     assert (rep / "screenshot.png").stat().st_size > 10_000
 
 
