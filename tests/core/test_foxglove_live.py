@@ -18,7 +18,7 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_client_receives_advertised_channels_and_messages():
+def test_client_receives_advertised_channels_and_messages() -> None:
     server = LiveServer(port=free_port())
     try:
         server.record("/counter/count", Sample(header=Header(seq=1, stamp_ns=5), value=1.0))
