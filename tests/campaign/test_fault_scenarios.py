@@ -6,6 +6,7 @@ tolerance)."""
 from __future__ import annotations
 
 import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -22,14 +23,16 @@ DRIVE = CAMPAIGNS / "drive.toml"
 
 
 def run(tmp_path: Path, kind: str, fault: dict[str, Any] | None, duration_s: float) -> dict[str, Any]:
+    """One campaign run of `kind` on the drive, built from its bundle as a worker would, collected into
+    `tmp_path/runs/<kind>-1` with its recording."""
     matrix = campaign.load_matrix(str(CAMPAIGNS / "full.toml"))
-    deployment = campaign.deployment_variant(scenario.load(DRIVE).deployment_path, matrix, tmp_path)
-    variant = campaign.scenario_variant(DRIVE, kind, fault, tmp_path, deployment)
-    judged = {k: tuple(fault.get(k, ())) for k in ("expect", "detect_as")} if fault else {}
-    latency = tuple((unit, float(limit)) for unit, limit in (fault or {}).get("latency", {}).items())
-    spec = campaign.RunSpec(kind, 1, str(variant), str(tmp_path / "run"), duration_s, judged.get("expect", ()),
-                            judged.get("detect_as", ()), latency)
-    return campaign.run_one(spec)
+    source = campaign.testing_variant(scenario.load(DRIVE).deployment_path)
+    merged = campaign.deployment_variant(source, matrix, tmp_path)
+    variant = campaign.scenario_variant(DRIVE, kind, fault, tmp_path, merged)
+    bundle = campaign.make_bundle(variant.read_text(), tomllib.loads(merged.read_text()), source)
+    checks = (campaign.fault_check(kind, fault),) if fault else ()
+    spec = campaign.RunSpec(kind, 1, bundle, duration_s, checks, keep_recording=True)
+    return campaign.collect(campaign.run_one(spec), tmp_path)
 
 
 def test_imu_gyro_bias_step_is_detected_and_stops_the_rover(tmp_path):
@@ -52,8 +55,9 @@ def test_obstacle_appearing_in_the_path_is_detected_and_stops_the_rover_before_c
 def test_nominal_drive_trips_nothing_and_the_imu_monitor_stays_consistent(tmp_path):
     result = run(tmp_path, "nominal", None, duration_s=6.0)
     assert result["fdir_triggers"] == 0 and result["collisions"] == 0
+    recording = TelemetryFile(tmp_path / "runs" / "nominal-1" / "telemetry.mcap")
     values = [msg.values.get("yaw_inconsistency")
-              for _, _, msg in TelemetryFile(tmp_path / "run" / "telemetry.mcap").iter_messages({"/tlm/imu_check"})
+              for _, _, msg in recording.iter_messages({"/tlm/imu_check"})
               if isinstance(msg, TelemetryFrame)]
     published = [v for v in values if v is not None]
     assert len(published) > 40 and max(published) < 0.3
