@@ -94,6 +94,16 @@ class FdirManager(Component):
     active_count = Telemetry(int, doc="number of latched responses")
 
     @classmethod
+    def files_read(cls, params: Params) -> list[tuple[str, str, bytes]]:
+        """The FDIR table this manager loads, shipped by name or given as a path."""
+        assert isinstance(params, FdirParams)
+        path = config.table_path(params.table)
+        try:
+            return [(f"fdir/{path.name}", "application/toml", path.read_bytes())]
+        except OSError:
+            return []
+
+    @classmethod
     def check_wiring(cls, name: str, params: Params, graph: WiringGraph) -> list[str]:
         """The table loads, and every channel it names is declared telemetry of a deployed component
         (with a type its threshold fits) whose `/tlm/<component>` reaches this manager."""

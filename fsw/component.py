@@ -189,6 +189,13 @@ class Component:
         (e.g. FDIR: the telemetry channels its table names)."""
         return []
 
+    @classmethod
+    def files_read(cls, params: Params) -> list[tuple[str, str, bytes]]:
+        """Files this component reads that its parameters name only by name (a shipped table, a package
+        resource), as (attachment name, media type, content), so a recording can carry its run. Files
+        named by a path parameter are found by the recorder itself."""
+        return []
+
 
 def _class_attrs(cls: type) -> dict[str, Any]:
     attrs: dict[str, Any] = {}

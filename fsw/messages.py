@@ -381,24 +381,126 @@ def _nulls_to_nan(value: Any, t: msgspec.inspect.Type) -> Any:
     return value
 
 
-def _schema_hook(typ: type) -> dict[str, Any]:
-    if typ is np.ndarray:
-        return {"type": "array", "description": "numpy array as nested lists"}
-    raise NotImplementedError(f"no JSON schema for {typ}")
+ARRAY_SCHEMA_DEPTH = 4  # dimensions a numpy array field's schema describes (arrays here have at most 3)
+_SCALAR_SCHEMAS: dict[type, dict[str, Any]] = {
+    msgspec.inspect.BoolType: {"type": "boolean"},
+    msgspec.inspect.StrType: {"type": "string"},
+    msgspec.inspect.BytesType: {"type": "string", "contentEncoding": "base64"},
+    msgspec.inspect.ByteArrayType: {"type": "string", "contentEncoding": "base64"},
+}
 
 
 def json_schema(typ: type) -> dict[str, Any]:
-    """JSON schema of a message type, self-contained, for MCAP channels."""
-    schema = msgspec.json.schema(typ, schema_hook=_schema_hook)
-    ref = schema.get("$ref")
-    if ref:
-        name = ref.rsplit("/", 1)[-1]
-        defs = schema.get("$defs", {})
-        root = dict(defs[name])
-        others = {k: v for k, v in defs.items() if k != name}
-        if others:
-            root["$defs"] = others
-        return root
+    """JSON schema of a message type for MCAP channels, written for Foxglove-family viewers.
+
+    Self-contained (no `$ref`/`$defs`); every object has `properties` and lists its fields as `required`
+    (all of them: the encoder writes every field, unless a struct omits defaults); every array has its
+    `items` (a tuple is an array of its one item type with its length; a numpy array nested lists, see
+    `ndarray_schema`). The schema parsers of Foxglove Studio and Lichtblick take one `type` per field,
+    so a field that may hold null keeps its type and says `"nullable": true` (an annotation unknown to
+    standard validators, which report such nulls): Optional fields, and floats, which JSON writes as
+    null when not finite.
+    """
+    root = _schema_of(msgspec.inspect.type_info(typ), set())
+    foxglove_name = getattr(typ, "foxglove_schema", None)
+    root["title"] = foxglove_name if isinstance(foxglove_name, str) else type_name(typ)
+    return root
+
+
+def ndarray_schema(depth: int = ARRAY_SCHEMA_DEPTH) -> dict[str, Any]:
+    """What the JSON encoding of a numpy array holds: nested lists (one level per dimension, up to
+    `depth`) of numbers, booleans or strings, with null for NaN and infinity (viewers parse no nested
+    arrays, so this is written for validators)."""
+    leaf: dict[str, Any] = {"type": ["number", "boolean", "string", "null"]}
+    schema: dict[str, Any] = {"type": "array", "items": leaf}
+    for _ in range(depth - 1):
+        schema = {"type": "array", "items": {"anyOf": [leaf, schema]}}
+    schema["description"] = f"numpy array as nested lists (up to {depth} dimensions; null for NaN/inf)"
+    return schema
+
+
+def _schema_of(t: msgspec.inspect.Type, open_structs: set[type]) -> dict[str, Any]:
+    """The inline schema of one msgspec type description (structs expanded where they are used)."""
+    if isinstance(t, msgspec.inspect.StructType):
+        return _struct_schema(t, open_structs)
+    if isinstance(t, msgspec.inspect.Metadata):  # Annotated[..., msgspec.Meta(...)]
+        return {**_schema_of(t.type, open_structs), **(t.extra_json_schema or {})}
+    scalar = _SCALAR_SCHEMAS.get(type(t))
+    if scalar is not None:
+        return dict(scalar)
+    if isinstance(t, msgspec.inspect.IntType):
+        return _bounded({"type": "integer"}, t)
+    if isinstance(t, msgspec.inspect.FloatType):
+        return _bounded({"type": "number", "nullable": True}, t)
+    if isinstance(t, msgspec.inspect.UnionType):
+        return _union_schema(t, open_structs)
+    if isinstance(t, (msgspec.inspect.ListType, msgspec.inspect.VarTupleType, msgspec.inspect.SetType,
+                      msgspec.inspect.FrozenSetType)):
+        return {"type": "array", "items": _schema_of(t.item_type, open_structs)}
+    if isinstance(t, msgspec.inspect.TupleType):
+        return _tuple_schema(t, open_structs)
+    if isinstance(t, msgspec.inspect.DictType):
+        return {"type": "object", "properties": {}, "additionalProperties": _schema_of(t.value_type, open_structs)}
+    if isinstance(t, (msgspec.inspect.EnumType, msgspec.inspect.LiteralType)):
+        values = [m.value for m in t.cls] if isinstance(t, msgspec.inspect.EnumType) else list(t.values)
+        kinds = {"string" if isinstance(v, str) else "integer" for v in values}
+        return {"type": kinds.pop() if len(kinds) == 1 else sorted(kinds), "enum": values}
+    if isinstance(t, msgspec.inspect.CustomType) and t.cls is np.ndarray:
+        return ndarray_schema()
+    if isinstance(t, msgspec.inspect.AnyType):
+        return {}
+    if isinstance(t, msgspec.inspect.NoneType):
+        return {"type": "null"}
+    raise ValueError(f"no JSON schema for {t!r}: message fields must be numbers, strings, bytes, lists, "
+                     f"tuples, dicts, structs or numpy arrays")
+
+
+def _struct_schema(t: msgspec.inspect.StructType, open_structs: set[type]) -> dict[str, Any]:
+    if t.cls in open_structs:
+        raise ValueError(f"{t.cls.__qualname__} contains itself: an inline JSON schema cannot describe it")
+    open_structs.add(t.cls)
+    properties = {f.encode_name: _schema_of(f.type, open_structs) for f in t.fields}
+    open_structs.discard(t.cls)
+    omits_defaults = t.cls.__struct_config__.omit_defaults
+    required = [f.encode_name for f in t.fields if f.required or not omits_defaults]
+    schema: dict[str, Any] = {"title": t.cls.__qualname__, "type": "object", "properties": properties,
+                              "required": required}
+    doc = (t.cls.__doc__ or "").strip().split("\n", 1)[0]
+    if doc and not doc.startswith(t.cls.__qualname__ + "("):
+        schema["description"] = doc
+    return schema
+
+
+def _union_schema(t: msgspec.inspect.UnionType, open_structs: set[type]) -> dict[str, Any]:
+    """`X | None` is X's schema, nullable; a union of plain types lists them, null among them when a
+    member may be null (viewers parse neither form, but such unions are only dict values here)."""
+    others = [x for x in t.types if not isinstance(x, msgspec.inspect.NoneType)]
+    if len(others) == 1:
+        return {**_schema_of(others[0], open_structs), "nullable": True}
+    schemas = [_schema_of(x, open_structs) for x in others]
+    takes_null = len(others) < len(t.types) or any(s.get("nullable") for s in schemas)
+    if all(set(s) <= {"type", "nullable"} and isinstance(s.get("type"), str) for s in schemas):
+        return {"type": sorted({s["type"] for s in schemas} | ({"null"} if takes_null else set()))}
+    return {"anyOf": schemas + ([{"type": "null"}] if takes_null else [])}
+
+
+def _tuple_schema(t: msgspec.inspect.TupleType, open_structs: set[type]) -> dict[str, Any]:
+    """A fixed-length tuple: an array of its one item type with its length (what viewers understand);
+    a tuple of mixed types keeps `prefixItems`, with `items` for the whole."""
+    schemas = [_schema_of(x, open_structs) for x in t.item_types]
+    n = len(schemas)
+    if schemas and all(s == schemas[0] for s in schemas):
+        return {"type": "array", "items": schemas[0], "minItems": n, "maxItems": n}
+    return {"type": "array", "prefixItems": schemas, "items": {"anyOf": schemas}, "minItems": n, "maxItems": n}
+
+
+def _bounded(schema: dict[str, Any], t: msgspec.inspect.IntType | msgspec.inspect.FloatType) -> dict[str, Any]:
+    """A number schema with the type's range constraints (msgspec.Meta ge/gt/le/lt)."""
+    for name, keyword in (("ge", "minimum"), ("gt", "exclusiveMinimum"), ("le", "maximum"),
+                          ("lt", "exclusiveMaximum")):
+        value = getattr(t, name, None)
+        if value is not None:
+            schema[keyword] = value
     return schema
 
 

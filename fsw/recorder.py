@@ -10,24 +10,37 @@ The file is written by `ChunkedMcapWriter`, a lean MCAP writer made for this hot
 few thousand messages per simulated second): a message costs one struct pack and two appends; chunks,
 indexes and the summary are written with the `mcap` package's own record classes, so the file is the
 same standard, indexed MCAP that `mcap.writer.Writer` writes.
+
+A recording carries its run. Log and publish times are mission time: the run's time plus a mission epoch
+(`epoch_ns`; `mission_epoch_ns` gives the rule: a fixed 2030-01-01T00:00:00Z for simulated runs, so
+that two runs stay bit-identical, and the wall-clock start for real-time runs), so viewers show a real
+date; the `header.stamp_ns` and `timestamp` fields inside messages stay run time, which the summary, the
+reports and re-simulation use (`fsw.telemetry_file` gives run-relative log times back). The metadata
+record `run` holds the caller's run metadata (deployment, seed, ...) with the package version, the commit,
+the world seed and the epoch; the attachments hold the merged deployment (with the run's parameter
+overrides) and the files the run read (`RunFile`).
 """
 
 from __future__ import annotations
 
+import datetime
 import errno
+import functools
 import json
 import re
 import struct
 import time
+import tomllib
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-import foxglove.messages as fgm
 import lz4.frame
+import tomli_w
 import zstandard
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as RawImageProto
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -47,9 +60,20 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.writer import MCAP0_MAGIC
+from mcap_protobuf.schema import build_file_descriptor_set
 
+from fsw.deployment import Deployment
 from fsw.messages import Message, encode_json, json_schema, type_name
 from fsw.msgs.sensors import Image
+from fsw.provenance import package_version, source_commit
+
+MISSION_EPOCH_NS = 1_893_456_000 * 1_000_000_000
+"""Mission epoch of simulated runs: 2030-01-01T00:00:00Z in nanoseconds since the Unix epoch."""
+RUN_METADATA = "run"
+"""Name of the metadata record: the caller's run metadata plus version, commit, seeds and epoch."""
+DEPLOYMENT_ATTACHMENT = "deployment.toml"
+TOML_MEDIA_TYPE = "application/toml"
+DBC_MEDIA_TYPE = "text/x-dbc"
 
 _COMPRESSION: dict[str, Callable[[bytes], bytes] | None] = {
     "lz4": lz4.frame.compress, "zstd": zstandard.compress, "none": None}
@@ -60,9 +84,108 @@ Encoder = Callable[[Any], bytes]
 def _encode_image(msg: Image) -> bytes:
     data = msg.data
     step = data.strides[0] if data.ndim >= 2 else msg.width
-    return fgm.RawImage(timestamp=fgm.Timestamp(sec=msg.timestamp.sec, nsec=msg.timestamp.nsec),
-                        frame_id=msg.frame_id or msg.camera, width=msg.width, height=msg.height,
-                        encoding=msg.encoding, step=step, data=data.tobytes()).encode()
+    image = RawImageProto(frame_id=msg.frame_id or msg.camera, width=msg.width, height=msg.height,
+                          encoding=msg.encoding, step=step, data=data.tobytes())
+    image.timestamp.seconds, image.timestamp.nanos = msg.timestamp.sec, msg.timestamp.nsec
+    return image.SerializeToString()
+
+
+RAW_IMAGE_SCHEMA = build_file_descriptor_set(RawImageProto).SerializeToString()
+"""foxglove.RawImage's protobuf schema, from the light foxglove-schemas-protobuf package (the SDK, with
+its WebSocket server, is needed only for `fsw run --foxglove`)."""
+
+
+def mission_epoch_ns(realtime: bool, wall_start_ns: int | None = None) -> int:
+    """The epoch a run's recorded times start at: `MISSION_EPOCH_NS` for a simulated run (deterministic,
+    so records of the same run are identical), the wall-clock start (`time.time_ns()` taken by the caller
+    when the run starts) for a real-time run, so the recording says when it happened."""
+    if not realtime:
+        return MISSION_EPOCH_NS
+    if wall_start_ns is None or wall_start_ns < 0:
+        raise ValueError(f"a real-time run's epoch is its wall-clock start in ns >= 0, got {wall_start_ns!r}")
+    return wall_start_ns
+
+
+def epoch_text(epoch_ns: int) -> str:
+    """An epoch as ISO 8601 UTC (`2030-01-01T00:00:00Z`; nanoseconds when not whole seconds)."""
+    seconds, ns = divmod(epoch_ns, 1_000_000_000)
+    stamp = datetime.datetime.fromtimestamp(seconds, tz=datetime.UTC).strftime("%Y-%m-%dT%H:%M:%S")
+    return f"{stamp}.{ns:09d}Z" if ns else f"{stamp}Z"
+
+
+@dataclass(frozen=True)
+class RunFile:
+    """A file the run read, to attach to its recording: attachment name, media type and content."""
+
+    name: str
+    media_type: str
+    data: bytes
+
+    @classmethod
+    def read(cls, path: str | Path, media_type: str, name: str | None = None) -> RunFile:
+        """The file at `path` (named by its file name unless `name` is given); ValueError if unreadable."""
+        p = Path(path)
+        try:
+            data = p.read_bytes()
+        except OSError as exc:
+            raise ValueError(f"cannot attach {p} to the recording: {exc.strerror or exc}") from exc
+        return cls(name or p.name, media_type, data)
+
+
+def merged_deployment(deployment_toml: str, overrides: dict[str, dict[str, Any]]) -> str:
+    """The deployment as it ran: its merged TOML with the run's parameter overrides written into the
+    components' `params` (so the attachment alone describes every parameter)."""
+    table = tomllib.loads(deployment_toml)
+    for component in table.get("components", []):
+        values = overrides.get(component.get("name", "")) if isinstance(component, dict) else None
+        if values:
+            component["params"] = {**component.get("params", {}), **values}
+    return tomli_w.dumps(table)
+
+
+def run_files(deployment: Deployment) -> list[RunFile]:
+    """The files a deployment's components name in their parameters (after overrides): every string
+    parameter that is the path of an existing file, as `files/<component>.<param>/<file name>`; a
+    parameter named `scenario` as `scenario/<file name>`; and the files each component reads by name
+    (a shipped FDIR table, the DBC resource: `Component.files_read`)."""
+    out: list[RunFile] = []
+    seen: set[Path] = set()
+    for plan in deployment.plans:
+        for param, value in _param_fields(plan.params):
+            if not isinstance(value, str) or not value or "\0" in value or len(value) > 4096:
+                continue
+            path = Path(value)
+            if not path.is_absolute() and deployment.source:
+                path = Path(deployment.source).parent / path
+            try:
+                if not path.is_file():
+                    continue
+            except OSError:
+                continue
+            path = path.resolve()
+            if path in seen:
+                continue
+            seen.add(path)
+            media = TOML_MEDIA_TYPE if path.suffix == ".toml" else (
+                DBC_MEDIA_TYPE if path.suffix == ".dbc" else "application/octet-stream")
+            name = f"scenario/{path.name}" if param == "scenario" else f"files/{plan.entry.name}.{param}/{path.name}"
+            out.append(RunFile.read(path, media, name))
+    for plan in deployment.plans:
+        for name, media, data in plan.cls.files_read(plan.params):
+            if all(f.name != name for f in out):
+                out.append(RunFile(name, media, data))
+    return out
+
+
+def _param_fields(params: Any) -> list[tuple[str, Any]]:
+    """(name, value) of a parameter struct's fields."""
+    return [(name, getattr(params, name)) for name in getattr(params, "__struct_fields__", ())]
+
+
+@functools.cache
+def _provenance() -> tuple[str, str]:
+    """(package version, commit) of the running code, looked up once per process (git is a subprocess)."""
+    return package_version(), source_commit()
 
 
 @dataclass(frozen=True)
@@ -81,8 +204,8 @@ def channel_layout(typ: type) -> ChannelLayout:
     if not (isinstance(typ, type) and issubclass(typ, Message)):
         raise TypeError(f"{getattr(typ, '__name__', typ)} is not a Message")
     if issubclass(typ, Image):
-        fg = fgm.RawImage.get_schema()
-        return ChannelLayout(fg.name, fg.encoding, fg.data, "protobuf", _encode_image)
+        return ChannelLayout(RawImageProto.DESCRIPTOR.full_name, "protobuf", RAW_IMAGE_SCHEMA, "protobuf",
+                             _encode_image)
     schema = json.dumps(json_schema(typ)).encode()
     return ChannelLayout(typ.foxglove_schema or type_name(typ), "jsonschema", schema, "json", encode_json)
 
@@ -371,9 +494,13 @@ class McapRecorder:
     def __init__(self, output: str | Path | IO[bytes], *, compression: str = "lz4", chunk_size: int = 1 << 20,
                  flush_interval_s: float = 1.0, exclude: list[str] | None = None,
                  metadata: dict[str, str] | None = None, wall_clock: Callable[[], float] = time.monotonic,
-                 on_failure: Callable[[str], None] | None = None) -> None:
+                 on_failure: Callable[[str], None] | None = None, epoch_ns: int = 0,
+                 attachments: Sequence[RunFile] = (), world_seed: int | None = None) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(f"recorder compression must be one of {', '.join(_COMPRESSION)}, got {compression!r}")
+        if not isinstance(epoch_ns, int) or not 0 <= epoch_ns < 1 << 63:
+            raise ValueError(f"recorder epoch_ns must be an integer in [0, 2**63), got {epoch_ns!r}")
+        self.epoch_ns = epoch_ns
         self._file: IO[bytes] | None = None
         if isinstance(output, (str, Path)):
             self.path = str(output)
@@ -405,11 +532,43 @@ class McapRecorder:
         self.closed = False
         self._cut_back = True
         try:
-            self._writer.start(profile="", library="rover-fsw")
-            if metadata:
-                self._writer.add_metadata("run", metadata)
+            self._writer.start(profile="", library=f"rover-fsw {package_version()}")
+            if metadata is not None or epoch_ns or attachments or world_seed is not None:
+                self._writer.add_metadata(RUN_METADATA, {**(metadata or {}),
+                                                         **self._recording_metadata(world_seed)})
+            for item in self._attachments(metadata or {}, attachments):
+                self._writer.add_attachment(Attachment(log_time=epoch_ns, create_time=epoch_ns, name=item.name,
+                                                       media_type=item.media_type, data=item.data))
         except OSError as exc:
             self._fail(exc)
+
+    def _recording_metadata(self, world_seed: int | None) -> dict[str, str]:
+        """Which code recorded the run, with which seeds, and the epoch its log times start at."""
+        version, commit = _provenance()
+        out = {"fsw_version": version, "commit": commit, "epoch_ns": str(self.epoch_ns),
+               "epoch_utc": epoch_text(self.epoch_ns),
+               "time_base": "log time = epoch + run time; message stamps are run time"}
+        if world_seed is not None:
+            out["world_seed"] = str(world_seed)
+        return out
+
+    @staticmethod
+    def _attachments(run: dict[str, str], extra: Sequence[RunFile]) -> list[RunFile]:
+        """The merged deployment (when the run metadata holds it), then the given files, each name once."""
+        out: list[RunFile] = []
+        if run.get("deployment_toml"):
+            try:
+                overrides = json.loads(run.get("overrides") or "{}")
+                text = merged_deployment(run["deployment_toml"], overrides if isinstance(overrides, dict) else {})
+            except (ValueError, TypeError, tomllib.TOMLDecodeError):
+                text = run["deployment_toml"]
+            out.append(RunFile(DEPLOYMENT_ATTACHMENT, TOML_MEDIA_TYPE, text.encode()))
+        names = {f.name for f in out}
+        for item in extra:
+            if item.name not in names:
+                names.add(item.name)
+                out.append(item)
+        return out
 
     def record(self, topic: str, msg: Any) -> None:
         """Bus tap: log one message (skipping excluded topics, counting every message it cannot write)."""
@@ -437,6 +596,7 @@ class McapRecorder:
                 return
             self.logged += 1
             accepted = True
+            stamp += self.epoch_ns
             self._writer.add_message(channel[1], stamp, data, stamp, sequence)
             if not self.logged & 0xFF:
                 now = self._wall()
@@ -508,6 +668,10 @@ class McapRecorder:
             self._schemas[typ] = schema_id
         metadata = {"fsw_type": type_name(typ), "source": source if isinstance(source, str) else "",
                     "nondeterministic": "true" if getattr(typ, "nondeterministic", False) else "false"}
+        if self.epoch_ns:
+            # Each channel names the epoch of its log times: channel records sit in CRC-checked chunks and
+            # in the summary, so a reader finds it even when the (unchecked) metadata record is damaged.
+            metadata["epoch_ns"] = str(self.epoch_ns)
         channel_id = self._writer.register_channel(topic, layout.message_encoding, schema_id, metadata)
         self._channels[(topic, typ)] = (channel_id, layout.encode)
         return channel_id, layout.encode

@@ -340,7 +340,7 @@ class _Reader:
                 for i, s in enumerate(entity.spheres):
                     data.rocks[f"{entity.id}/{i}"] = (s.pose.position.x, s.pose.position.y, s.size.x)
             for d in msg.deletions:
-                data.rocks.pop(str(d.get("id", "")), None)
+                data.rocks.pop(d.id, None)
         elif isinstance(msg, GroupTiming):
             for comp, v in msg.exec_mean_us.items():
                 data.exec_mean[comp].append((t, v))

@@ -1,5 +1,9 @@
 """Reading recorded telemetry back: channels, run metadata, typed messages; damaged files reported.
 
+Times are run times: a recording's log times start at a mission epoch (its channels' `epoch_ns`
+metadata, see `fsw.recorder`), which every reading method here takes off, and time filters are in run
+time too; damage is reported in the file's own log times, as any MCAP tool shows them.
+
 An indexed file (it has a summary with chunk and message indexes) is read through its indexes: only the
 wanted channels' messages are located, ordered by log time with numpy (ties in file order, as the mcap
 reader orders them), and sliced out of chunks that worker threads read and decompress ahead of use (lz4
@@ -644,12 +648,33 @@ class TelemetryFile:
         return counts
 
     def first_log_time(self) -> int:
-        """Log time of the first message (0 for an empty file)."""
+        """Run time of the first message (0 for an empty file)."""
         stats = self._summary.statistics if self._summary else None
-        if stats is not None and stats.message_count > 0:
-            return stats.message_start_time
+        epoch = self._file_epoch()
+        if stats is not None and stats.message_count > 0 and epoch is not None:
+            return stats.message_start_time - epoch
         first = next(iter(self.iter_raw()), None)
         return first[2].log_time if first else 0
+
+    def _file_epoch(self) -> int | None:
+        """The epoch every channel of the summary names (0 when none does; None when they differ or the
+        file has no summary, so that each record is translated by its own channel's epoch)."""
+        if self._summary is None:
+            return None
+        epochs = {channel_epoch(c) for c in self._summary.channels.values()}
+        return epochs.pop() if len(epochs) == 1 else (0 if not epochs else None)
+
+    def attachments(self) -> list[Attachment]:
+        """The attachments (the recorder writes the merged deployment and the files the run read), read
+        with the mcap library, which checks each one's CRC. Unreadable ones are recorded in `file_damage`
+        and left out (all of them when the file cannot be read that far)."""
+        with self.path.open("rb") as f:
+            try:
+                return list(make_reader(f).iter_attachments())
+            except Exception as exc:  # a damaged record, whatever the parser makes of it
+                self._note_file_damage(Damage(where="attachments", reason=f"unreadable: {type(exc).__name__}: "
+                                              f"{exc}", lost=0))
+                return []
 
     def iter_raw(self, topics: Collection[str] | None = None, start_ns: int | None = None,
                  end_ns: int | None = None, *, select: ChannelFilter | None = None,
@@ -668,9 +693,14 @@ class TelemetryFile:
         `stats.damage` with its chunk number and log-time range, so the caller can say what was lost."""
         wanted = _channel_filter(topics, select)
         self._decode_damage = {}
-        if self._summary is not None and self._chunks:
+        epoch = self._file_epoch()
+        if self._summary is None or not self._chunks or epoch is None:
+            return self._linear(wanted, start_ns, end_ns)  # each channel's epoch taken off on the way
+        if not epoch:
             return self._indexed(wanted, start_ns, end_ns)
-        return self._linear(wanted, start_ns, end_ns)
+        lo = None if start_ns is None else start_ns + epoch
+        hi = None if end_ns is None else end_ns + epoch
+        return ((c, seq, t - epoch, p - epoch, d) for c, seq, t, p, d in self._indexed(wanted, lo, hi))
 
     def _indexable(self) -> bool:
         summary = self._summary
@@ -838,6 +868,8 @@ class TelemetryFile:
                 if channel is None:
                     orphans.setdefault(cid, []).append(log_time)
                     continue
+                epoch = channel_epoch(channel)
+                log_time, publish_time = log_time - epoch, publish_time - epoch
                 if not wanted(channel) or (start_ns is not None and log_time < start_ns) or (
                         end_ns is not None and log_time >= end_ns):
                     continue
@@ -874,8 +906,10 @@ class TelemetryFile:
             if channel is None:
                 stats.damage.append(Damage(where=f"message at byte {pos}", reason=f"channel {cid} unknown",
                                            start_ns=log_time, end_ns=log_time, lost=1))
-            elif wanted(channel) and (start_ns is None or log_time >= start_ns) and (
-                    end_ns is None or log_time < end_ns):
+                return
+            epoch = channel_epoch(channel)
+            log_time, publish_time = log_time - epoch, publish_time - epoch
+            if wanted(channel) and (start_ns is None or log_time >= start_ns) and (end_ns is None or log_time < end_ns):
                 self._queued.append((channel, seq, log_time, publish_time, body[_MESSAGE_HEAD.size - 9:]))
         else:
             self._learn(opcode, body, channels, f"record at byte {pos}", None, stats)
@@ -986,6 +1020,16 @@ class TelemetryFile:
 
 
 _UNSET: Any = object()
+
+
+@functools.lru_cache(maxsize=256)
+def _epoch_of(text: str) -> int:
+    return int(text) if text.isdigit() and len(text) <= 19 else 0
+
+
+def channel_epoch(channel: Channel) -> int:
+    """The epoch a channel's log times start at (its metadata `epoch_ns`; 0 when it names none)."""
+    return _epoch_of(channel.metadata.get("epoch_ns", "")) if channel.metadata else 0
 
 
 def _channel_filter(topics: Collection[str] | None, select: ChannelFilter | None) -> ChannelFilter:

@@ -18,6 +18,7 @@ In a single-process run the simulator's own sensor topics must differ from `/veh
 from __future__ import annotations
 
 import functools
+import importlib.resources
 import ipaddress
 import weakref
 from collections import Counter, deque
@@ -28,7 +29,7 @@ import can
 import msgspec
 
 from bus.can.codec import Heartbeat, VehicleCanCodec, VehicleMessage, sender_of
-from bus.can.frames import NODE_FSW, NODE_HARDWARE, CanDecodeError, CanEncodeError, RejectReason
+from bus.can.frames import DBC_RESOURCE, NODE_FSW, NODE_HARDWARE, CanDecodeError, CanEncodeError, RejectReason
 from fsw.component import Component, Input, Output, Overflow, Telemetry
 from fsw.context import StepContext
 from fsw.msgs.core import Severity
@@ -134,6 +135,11 @@ class CanGateway(Component):
     faults = Input(FaultStatus, required=False, depth=16, overflow=Overflow.KEEP_ALL,
                    doc="hardware role: /sim/faults; can_corruption / can_loss are applied to the frames on the wire")
 
+    @classmethod
+    def files_read(cls, params: Params) -> list[tuple[str, str, bytes]]:
+        """The DBC this gateway codes frames with (a package resource)."""
+        dbc = importlib.resources.files("bus.can").joinpath(DBC_RESOURCE)
+        return [(f"dbc/{DBC_RESOURCE}", "text/x-dbc", dbc.read_bytes())]
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
         self._bus: can.BusABC | None = None

@@ -114,20 +114,95 @@ class LinePrimitive(msgspec.Struct, frozen=True):
     indices: list[int] = []
 
 
+class ArrowPrimitive(msgspec.Struct, frozen=True):
+    """An arrow along the pose's +x axis."""
+
+    pose: Pose = Pose()
+    shaft_length: float = 0.8
+    shaft_diameter: float = 0.05
+    head_length: float = 0.2
+    head_diameter: float = 0.1
+    color: Color = Color()
+
+
+class CylinderPrimitive(msgspec.Struct, frozen=True):
+    """A cylinder (or cone) along the pose's z axis; scales apply to the bottom and top faces."""
+
+    pose: Pose = Pose()
+    size: Vector3 = Vector3(1.0, 1.0, 1.0)
+    bottom_scale: float = 1.0
+    top_scale: float = 1.0
+    color: Color = Color()
+
+
+class TriangleListPrimitive(msgspec.Struct, frozen=True):
+    """Triangles: every three points (or indices) make one."""
+
+    pose: Pose = Pose()
+    points: list[Point3] = []
+    color: Color = Color()
+    colors: list[Color] = []
+    indices: list[int] = []
+
+
+class TextPrimitive(msgspec.Struct, frozen=True):
+    """A text label."""
+
+    pose: Pose = Pose()
+    billboard: bool = True
+    font_size: float = 12.0
+    scale_invariant: bool = True
+    color: Color = Color()
+    text: str = ""
+
+
+class ModelPrimitive(msgspec.Struct, frozen=True):
+    """A 3D model from a URL or from embedded bytes (`media_type`, e.g. model/gltf-binary)."""
+
+    pose: Pose = Pose()
+    scale: Vector3 = Vector3(1.0, 1.0, 1.0)
+    color: Color = Color()
+    override_color: bool = False
+    url: str = ""
+    media_type: str = ""
+    data: bytes = b""
+
+
+class KeyValuePair(msgspec.Struct, frozen=True):
+    key: str = ""
+    value: str = ""
+
+
+class SceneEntityDeletion(msgspec.Struct, frozen=True, kw_only=True):
+    """type: 0 MATCHING_ID (delete the entity `id`), 1 ALL (every entity of the topic)."""
+
+    timestamp: Time = Time()
+    type: int = 0
+    id: str = ""
+
+
 class SceneEntity(msgspec.Struct, frozen=True, kw_only=True):
+    """foxglove.SceneEntity: every primitive list is written (empty when unused), as the schema requires."""
+
     timestamp: Time = Time()
     frame_id: str = "world"
     id: str = ""
     lifetime: Time = Time()
     frame_locked: bool = False
+    metadata: list[KeyValuePair] = []
+    arrows: list[ArrowPrimitive] = []
     cubes: list[CubePrimitive] = []
     spheres: list[SpherePrimitive] = []
+    cylinders: list[CylinderPrimitive] = []
     lines: list[LinePrimitive] = []
+    triangles: list[TriangleListPrimitive] = []
+    texts: list[TextPrimitive] = []
+    models: list[ModelPrimitive] = []
 
 
 class SceneUpdate(Message, frozen=True, kw_only=True):
     """foxglove.SceneUpdate: entities for the 3D panel (rocks, planned path, goal)."""
 
     foxglove_schema: ClassVar[str | None] = "foxglove.SceneUpdate"
-    deletions: list[dict[str, str]] = []
+    deletions: list[SceneEntityDeletion] = []
     entities: list[SceneEntity] = []
