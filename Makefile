@@ -6,9 +6,11 @@ STAMP := $(VENV)/.installed-stamp
 
 .PHONY: run test lint typecheck unit bench clean browser
 
-$(STAMP): pyproject.toml
+# The core install is what `fsw run` needs; `.[dev]` adds the report, live and cluster extras and the test
+# tools. constraints.txt pins every package to the versions CI tests.
+$(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -16,9 +18,9 @@ run: $(STAMP)
 
 test: lint typecheck browser unit
 
-# Debian's chromium for the report's browser test (skipped where it cannot be installed).
+# Debian's chromium for the report's browser tests, which fail without it (FSW_ALLOW_NO_BROWSER=1 skips them).
 browser:
-	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || echo 'chromium not installed: browser test will be skipped'
+	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || [ -n "$$FSW_ALLOW_NO_BROWSER" ] || (echo 'chromium could not be installed: the browser tests would fail (FSW_ALLOW_NO_BROWSER=1 skips them)'; exit 1)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

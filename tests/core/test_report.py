@@ -56,8 +56,7 @@ def test_a_baseline_that_is_not_a_recording_is_refused(report_dir, tmp_path, cap
     assert not (tmp_path / "rep").exists()
 
 
-@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
-def test_page_loads_in_headless_chromium_without_console_errors(report_dir):
+def test_page_loads_in_headless_chromium_without_console_errors(report_dir, chromium):
     from playwright.sync_api import sync_playwright
 
     _, rep = report_dir

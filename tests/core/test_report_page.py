@@ -154,8 +154,8 @@ def _launch(p: Any) -> Any:
                                    "--disable-component-update", "--disable-sync", "--no-first-run"])
 
 
-@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
-def test_page_in_headless_chromium(report_pages: tuple[Path, Path], faulty_data: RunData, tmp_path: Path):
+def test_page_in_headless_chromium(report_pages: tuple[Path, Path], faulty_data: RunData, tmp_path: Path,
+                                   chromium: str):
     from playwright.sync_api import sync_playwright
 
     _, compared = report_pages
