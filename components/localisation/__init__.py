@@ -1,7 +1,9 @@
 """Rover localisation: an error-state Kalman filter fusing IMU, wheel odometry and visual odometry.
 
 Pure filter maths, and the `Localiser` framework component in `component.py`. Start with
-:class:`RoverEKF`; the simulator used by the tests and the benchmark is in :mod:`components.localisation.simulate`.
+:class:`RoverEKF` (its predict and update run on filterpy's ``KalmanFilter``); the simulator used by the
+tests and the benchmark is in :mod:`components.localisation.simulate`; the filter as it was before filterpy
+is kept in :mod:`components.localisation.reference_ekf` for the switch-over tests and benches only.
 """
 
 from .chi2 import chi2_quantile
@@ -12,6 +14,7 @@ from .ekf import (
     REASON_MOVING,
     REASON_NO_IMU,
     REASON_NO_REFERENCE,
+    REASON_READMITTED,
     REASON_STALE,
     SENSOR_ACCEL,
     SENSOR_IMU,
@@ -39,6 +42,7 @@ __all__ = [
     "REASON_MOVING",
     "REASON_NO_IMU",
     "REASON_NO_REFERENCE",
+    "REASON_READMITTED",
     "REASON_STALE",
     "SENSORS",
     "SENSOR_ACCEL",

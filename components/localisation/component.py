@@ -15,7 +15,9 @@ up to `now - fusion_delay_s`, in stamp order (IMU, then wheels, then VO, then fr
 stamps). The published pose is that filter state carried forward to the newest IMU sample by plain
 strapdown integration of the queued IMU samples (nominal state only: the published covariance is the
 filter's at the fusion horizon, `fusion_delay_s` old). The cost is that corrections act `fusion_delay_s`
-late, never the latency of the pose itself. VO that comes later than the horizon is reported (`vo_late`)
+late, never the latency of the pose itself. The IMU samples in the delay are pre-integrated once each
+(:class:`OutputPredictor`) instead of being integrated afresh at every step (:func:`propagate_nominal`,
+83 µs for the 30 samples of 0.3 s). VO that comes later than the horizon is reported (`vo_late`)
 and handed to the filter, which applies it within `max_measurement_lag_s` or skips it as stale. Sensor
 timeouts (`degraded`, `sensor_timeout`) are judged at the horizon too, so they show `fusion_delay_s`
 after the data stopped; `imu_age_s` is measured at the current time.
@@ -49,9 +51,9 @@ from __future__ import annotations
 import heapq
 import math
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields, replace
-from typing import Annotated
+from typing import Annotated, ClassVar
 
 import msgspec
 import numpy as np
@@ -61,6 +63,7 @@ from components.frames import body_from_camera
 from components.localisation.ekf import (
     REASON_ACCEPTED,
     REASON_GATE,
+    REASON_READMITTED,
     SENSOR_ACCEL,
     SENSOR_IMU,
     SENSOR_VO,
@@ -73,7 +76,13 @@ from components.localisation.ekf import (
 )
 from components.localisation.models import STATE_LABELS
 from components.localisation.params import InitialState, RoverEKFParams
-from components.localisation.rotations import attitude_from_gravity, euler_from_quat
+from components.localisation.rotations import (
+    attitude_from_gravity,
+    euler_from_quat,
+    quat_multiply,
+    quat_normalize,
+    quat_to_matrix,
+)
 from components.localisation.rotations import skew as skew_matrix
 from components.localisation.wheel_odometry import wheel_odometry
 from fsw.component import Component, Input, Output, Overflow, Telemetry
@@ -94,6 +103,7 @@ finds the steering sample sent with it."""
 _FRAME_HISTORY = 64
 _SMALL_ANGLE = 1e-8
 """Below this rotation angle (rad) exp() uses its series (as in :mod:`.rotations`)."""
+_CONJUGATE = np.array([1.0, -1.0, -1.0, -1.0])
 _STEERING_MATCH_NS = 1_000_000
 """Steering and wheel messages closer than this are the same sample (the simulator sends them together)."""
 
@@ -264,6 +274,117 @@ def propagate_nominal(
     return np.array([px, py, pz]), np.array([qw, qx, qy, qz]), np.array([vx, vy, vz]), t
 
 
+_Increment = tuple[int, tuple[float, float, float, float], ImuTriple, ImuTriple, float]
+"""(stamp ns, ΔR as a quaternion [w, x, y, z], Δv, Δp, T) pre-integrated from the anchor."""
+
+
+class OutputPredictor:
+    """The output predictor of :func:`propagate_nominal`, pre-integrated so that each IMU sample is
+    integrated once rather than at every step (IMU pre-integration, Lupton & Sukkarieh 2012).
+
+    From an anchor time and fixed biases it keeps, after each sample, the rotation ``ΔR``, velocity change
+    ``Δv`` and displacement ``Δp`` in the anchor's body frame, without gravity. Strapdown integration is
+    linear in the start state, so the state after sample ``n`` from the filter state at a later sample
+    ``f`` is exactly ``R = R_f ΔR_fn``, ``v = v_f - g T + R_f Δv_fn``, ``p = p_f + v_f T - ½ g T² + R_f Δp_fn``
+    with ``ΔR_fn = ΔR_fᵀ ΔR_n``, ``Δv_fn = ΔR_fᵀ (Δv_n - Δv_f)``, ``Δp_fn = ΔR_fᵀ (Δp_n - Δp_f - Δv_f T_fn)``:
+    the same sums as :func:`propagate_nominal`, regrouped. It re-anchors (integrating the samples after the
+    filter time afresh) when the filter time is not a sample stamp, when the filter's biases have moved
+    by more than ``bias_tolerance`` from the anchor's (which would change the sums), or every
+    ``max_age_ns``. Derived state only: a restored localiser rebuilds it at its first step.
+    """
+
+    def __init__(self, gyro_bias_tolerance: float = 1e-5, accel_bias_tolerance: float = 1e-4,
+                 max_age_ns: int = 2 * _NS) -> None:
+        self.gyro_bias_tolerance = gyro_bias_tolerance
+        self.accel_bias_tolerance = accel_bias_tolerance
+        self.max_age_ns = max_age_ns
+        self.anchor_ns: int | None = None
+        self.gyro_bias = (0.0, 0.0, 0.0)
+        self.accel_bias = (0.0, 0.0, 0.0)
+        self.increments: deque[_Increment] = deque()
+        self.rebuilds = 0
+
+    def add(self, stamp_ns: int, gyro: ImuTriple, accel: ImuTriple) -> None:
+        """Integrate one new sample (after the anchor), as :func:`propagate_nominal` does."""
+        if self.anchor_ns is None or stamp_ns <= self.anchor_ns:
+            return
+        if self.increments:
+            t_prev, (qw, qx, qy, qz), (vx, vy, vz), (px, py, pz), T = self.increments[-1]
+        else:
+            t_prev, qw, qx, qy, qz, vx, vy, vz, px, py, pz, T = self.anchor_ns, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, \
+                0.0, 0.0, 0.0, 0.0, 0.0
+        if stamp_ns <= t_prev:
+            return
+        dt = (stamp_ns - t_prev) / _NS
+        bax, bay, baz = self.accel_bias
+        bgx, bgy, bgz = self.gyro_bias
+        fx, fy, fz = accel[0] - bax, accel[1] - bay, accel[2] - baz
+        xx, yy, zz, xy, xz, yz = qx * qx, qy * qy, qz * qz, qx * qy, qx * qz, qy * qz
+        wx, wy, wz = qw * qx, qw * qy, qw * qz
+        ax = (1.0 - 2.0 * (yy + zz)) * fx + 2.0 * (xy - wz) * fy + 2.0 * (xz + wy) * fz
+        ay = 2.0 * (xy + wz) * fx + (1.0 - 2.0 * (xx + zz)) * fy + 2.0 * (yz - wx) * fz
+        az = 2.0 * (xz - wy) * fx + 2.0 * (yz + wx) * fy + (1.0 - 2.0 * (xx + yy)) * fz
+        half_dt = 0.5 * dt
+        px, py, pz = px + (vx + half_dt * ax) * dt, py + (vy + half_dt * ay) * dt, pz + (vz + half_dt * az) * dt
+        vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
+        rx, ry, rz = (gyro[0] - bgx) * dt, (gyro[1] - bgy) * dt, (gyro[2] - bgz) * dt
+        angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+        dw, scale = (1.0, 0.5) if angle < _SMALL_ANGLE else (math.cos(0.5 * angle), math.sin(0.5 * angle) / angle)
+        dx, dy, dz = scale * rx, scale * ry, scale * rz
+        qw, qx, qy, qz = (qw * dw - qx * dx - qy * dy - qz * dz, qw * dx + qx * dw + qy * dz - qz * dy,
+                          qw * dy - qx * dz + qy * dw + qz * dx, qw * dz + qx * dy - qy * dx + qz * dw)
+        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        self.increments.append((stamp_ns, (qw / norm, qx / norm, qy / norm, qz / norm), (vx, vy, vz),
+                                (px, py, pz), T + dt))
+
+    def predict(self, state: FilterState, filter_ns: int, samples: Iterable[tuple[int, ImuTriple, ImuTriple]],
+                gravity_m_s2: float) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """:func:`propagate_nominal` of ``state`` (the filter at ``filter_ns``) through ``samples``."""
+        while self.increments and self.increments[0][0] < filter_ns:
+            self.increments.popleft()
+        at_sample = filter_ns == self.anchor_ns or bool(self.increments and self.increments[0][0] == filter_ns)
+        if not at_sample or self._biases_moved(state) or filter_ns - (self.anchor_ns or 0) > self.max_age_ns:
+            self._rebuild(state, filter_ns, samples)
+        if not self.increments or self.increments[-1][0] == filter_ns:
+            return state.position.copy(), state.quaternion.copy(), state.velocity.copy(), state.t
+        if self.increments[0][0] == filter_ns:
+            _, q_f, v_f, p_f, T_f = self.increments[0]
+        else:
+            q_f, v_f, p_f, T_f = (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0
+        stamp_n, q_n, v_n, p_n, T_n = self.increments[-1]
+        R_f_inv = quat_to_matrix(np.asarray(q_f)).T
+        T = T_n - T_f
+        dq = quat_multiply(np.asarray(q_f) * _CONJUGATE, np.asarray(q_n))
+        dv = R_f_inv @ (np.asarray(v_n) - v_f)
+        dp = R_f_inv @ (np.asarray(p_n) - p_f - np.asarray(v_f) * T)
+        R = quat_to_matrix(state.quaternion)
+        gravity = np.array([0.0, 0.0, gravity_m_s2])
+        position = state.position + state.velocity * T - (0.5 * T * T) * gravity + R @ dp
+        velocity = state.velocity - T * gravity + R @ dv
+        quaternion = quat_normalize(quat_multiply(state.quaternion, dq))
+        return position, quaternion, velocity, stamp_n / _NS
+
+    def reset(self) -> None:
+        """Forget the pre-integration (after a restore): the next prediction rebuilds it."""
+        self.anchor_ns = None
+        self.increments.clear()
+
+    def _biases_moved(self, state: FilterState) -> bool:
+        gyro = max(abs(float(a) - b) for a, b in zip(state.gyro_bias, self.gyro_bias, strict=True))
+        accel = max(abs(float(a) - b) for a, b in zip(state.accel_bias, self.accel_bias, strict=True))
+        return gyro > self.gyro_bias_tolerance or accel > self.accel_bias_tolerance
+
+    def _rebuild(self, state: FilterState, filter_ns: int,
+                 samples: Iterable[tuple[int, ImuTriple, ImuTriple]]) -> None:
+        self.anchor_ns = filter_ns
+        self.gyro_bias = _triple(state.gyro_bias)
+        self.accel_bias = _triple(state.accel_bias)
+        self.increments.clear()
+        self.rebuilds += 1
+        for stamp_ns, gyro, accel in samples:
+            self.add(stamp_ns, gyro, accel)
+
+
 # -- the fusion queue ---------------------------------------------------------------------------------
 
 
@@ -390,6 +511,8 @@ class Localiser(Component):
 
     rate_group = "nav"
     params_type = LocaliserParams
+    filter_type: ClassVar[Callable[..., RoverEKF]] = RoverEKF
+    """What builds the filter: the flight filter; benches replay recordings through the reference one."""
 
     # The queues hold 1.28 s of data, more than the default restart delay (1 s): a localiser restarted
     # from its snapshot then fuses everything that came while it was down (measured on `flat`, a crash
@@ -415,6 +538,13 @@ class Localiser(Component):
     rejected_total = Telemetry(int, doc="measurements refused by the NIS gates so far, all sensors")
     yaw_deg = Telemetry(float, units="deg", doc="estimated heading, counter-clockwise from east")
     distance_m = Telemetry(float, units="m", doc="horizontal path length of the estimate since the filter started")
+    gate_readmissions = Telemetry(int, doc="measurements re-admitted after a run of gate rejections (the filter, "
+                                  "not the sensor, was off: after a gap or an impact), all sensors")
+    gyro_bias_resets = Telemetry(int, doc="gyro-bias steps declared by the filter's monitor (each re-opens the bias "
+                                 "variance so the step is estimated away); FDIR can watch it for an IMU fault")
+    gyro_bias_monitor = Telemetry(float, doc="gyro-bias monitor level: largest mean whitened VO rotation "
+                                  "innovation over its alarm level (1 = a bias step is declared)")
+    gyro_bias_mrad_s = Telemetry(float, units="mrad/s", doc="norm of the estimated gyro bias")
     pos_std_pct = Telemetry(float, units="%", doc="pos_std_m as a percentage of distance_m (at least "
                             "uncertainty_min_distance_m): dead-reckoning uncertainty grows with distance, so a "
                             "limit on it, unlike one in metres, does not stop every long traverse")
@@ -427,6 +557,7 @@ class Localiser(Component):
         self.alignment: list[tuple[int, FloatArray]] = []
         self.recent_imu: deque[tuple[int, ImuTriple, ImuTriple]] = deque()
         """IMU samples newer than the filter time, for the output predictor."""
+        self.predictor = OutputPredictor()
         self.steering_history: deque[SteeringAngles] = deque(maxlen=_STEERING_HISTORY)
         self.frames_scheduled: deque[int] = deque(maxlen=_FRAME_HISTORY)
         self.filter_ns = 0
@@ -479,7 +610,7 @@ class Localiser(Component):
         if not isinstance(state, LocaliserSnapshot):
             raise ValueError(f"Localiser.restore: expected a LocaliserSnapshot, got {type(state).__name__}")
         if state.filter is not None:
-            ekf = RoverEKF(ekf_params(self.p, vo_connected=state.vo_connected))
+            ekf = self.filter_type(ekf_params(self.p, vo_connected=state.vo_connected))
             ekf.resume(state.filter)
             self.ekf = ekf
         self.vo_connected = state.vo_connected
@@ -488,6 +619,7 @@ class Localiser(Component):
         self.queue._heap = list(state.pending)
         self.queue._seq = state.queue_seq
         self.recent_imu = deque(state.recent_imu)
+        self.predictor.reset()
         self.steering_history = deque(state.steering, maxlen=_STEERING_HISTORY)
         self.frames_scheduled = deque(state.frames_scheduled, maxlen=_FRAME_HISTORY)
         self.filter_ns = state.filter_ns
@@ -529,7 +661,9 @@ class Localiser(Component):
         if self.ekf is None:
             self.alignment.append((stamp, accel))
             return
-        self.recent_imu.append((stamp, _triple(gyro), _triple(accel)))
+        gyro_triple, accel_triple = _triple(gyro), _triple(accel)
+        self.recent_imu.append((stamp, gyro_triple, accel_triple))
+        self.predictor.add(stamp, gyro_triple, accel_triple)
         self.queue.push(stamp, ImuItem(gyro, accel))
 
     def _steering_for(self, stamp_ns: int) -> SteeringAngles | None:
@@ -624,7 +758,7 @@ class Localiser(Component):
             return False
         t0_ns = self.alignment[-1][0]
         self.vo_connected = ctx.connected(self.vo)
-        self.ekf = RoverEKF(ekf_params(p, vo_connected=self.vo_connected), InitialState(
+        self.ekf = self.filter_type(ekf_params(p, vo_connected=self.vo_connected), InitialState(
             t=t0_ns / _NS, position=(x, y, p.start_z_m), quaternion=_quadruple(quaternion)))
         self.filter_ns = t0_ns
         self.next_attitude_ns = t0_ns
@@ -667,8 +801,17 @@ class Localiser(Component):
         while self.recent_imu and self.recent_imu[0][0] <= self.filter_ns:
             self.recent_imu.popleft()
 
+    def _readmit_count(self, sensor: str) -> int:
+        """How many rejections in a row make the filter re-admit a sensor's measurement."""
+        assert self.ekf is not None
+        return int(getattr(self.ekf.params, f"{SENSOR_LABELS[sensor]}_readmit_after_rejections", 0))
+
     def _report(self, ctx: StepContext, result: UpdateResult) -> None:
         """Events and NIS telemetry of one update."""
+        if result.gyro_bias_reset:
+            ctx.event(Severity.WARNING_HI, "gyro_bias_step",
+                      "gyro-bias step detected from the VO rotation innovations: bias variance re-opened",
+                      sensor=result.sensor)
         label = SENSOR_LABELS[result.sensor]
         if math.isfinite(result.nis):
             self.last_nis[result.sensor] = result.nis
@@ -678,6 +821,11 @@ class Localiser(Component):
                       f"{label} measurement rejected: NIS {result.nis:.1f} over the gate {result.gate:.1f} "
                       f"({result.rejected_count} so far)",
                       sensor=result.sensor, nis=result.nis, gate=result.gate, rejected=result.rejected_count)
+        elif result.reason == REASON_READMITTED:
+            ctx.event(Severity.WARNING_LO, f"{label}_readmitted",
+                      f"{label} measurement re-admitted after {self._readmit_count(result.sensor)} rejections in a "
+                      f"row: NIS {result.nis:.1f}, covariance inflated x{result.inflation:g}",
+                      sensor=result.sensor, nis=result.nis, inflation=result.inflation)
         elif result.reason != REASON_ACCEPTED and result.sensor == SENSOR_VO:
             ctx.event(Severity.ACTIVITY_LO, "vo_skipped", f"VO measurement not applied: {result.reason}",
                       reason=result.reason)
@@ -708,7 +856,7 @@ class Localiser(Component):
         self._report_health(ctx, health)
         filtered = ekf.state()
         self._advance_odometer(filtered)
-        p, q, v, _ = propagate_nominal(filtered, self.recent_imu, ekf.params.gravity_m_s2)
+        p, q, v, _ = self.predictor.predict(filtered, self.filter_ns, self.recent_imu, ekf.params.gravity_m_s2)
         if self.pose_every.due(ctx.time_ns):
             ctx.emit(self.pose, PoseInFrame(timestamp=Time.from_ns(ctx.time_ns), frame_id="world",
                                             pose=Pose(position=Vector3(*_triple(p)), orientation=_foxglove(q))))
@@ -752,6 +900,11 @@ class Localiser(Component):
         ctx.tlm(self.degraded, health.degraded)
         ctx.tlm(self.rejected_total, sum(s.rejected for s in filtered.sensors.values()))
         ctx.tlm(self.yaw_deg, math.degrees(euler_from_quat(q)[2]))
+        ctx.tlm(self.gate_readmissions, filtered.readmissions)
+        ctx.tlm(self.gyro_bias_resets, filtered.gyro_bias_resets)
+        ctx.tlm(self.gyro_bias_monitor, filtered.gyro_bias_monitor)
+        bg = filtered.gyro_bias
+        ctx.tlm(self.gyro_bias_mrad_s, 1e3 * math.sqrt(float(bg @ bg)))
 
     def _advance_odometer(self, filtered: FilterState) -> None:
         """Add the horizontal move of the filtered position since the last step to the path length."""

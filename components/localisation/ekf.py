@@ -31,35 +31,68 @@ measured gyro rate, which is noisy; regressing on a noisy regressor biases ``c``
 so that row treats ``c`` as a *consider* parameter (its uncertainty is added to the row's noise) and ``c``
 is estimated from the forward speed against VO and the accelerometer only.
 
-Every measurement computes ``y``, ``S`` and ``NIS = yᵀ S⁻¹ y`` first; it is applied only if NIS is under
-the chi-square gate of its dimension (robot_localization's Mahalanobis gate, PX4 EKF2's innovation test),
-otherwise it is counted as rejected and the state is left untouched. A run of rejections says the filter
-itself is off: ``scale_reset_after_wheel_rejections`` wheel or ``scale_reset_after_vo_rejections`` VO
-rejections in a row re-open the odometry-scale variance (for VO together with the velocity it implies),
-so that a scale pulled off by bad VO cannot lock every later, good VO out.
+The Kalman filter itself is filterpy's: one :class:`filterpy.kalman.KalmanFilter` over the error state
+(``kf.x``, zero between steps, and ``kf.P``) does every prediction (``kf.predict(F=F, Q=Q)`` with this step's
+error-state transition and noise) and every update (``kf.update(y, R=R, H=H)``: the error state is zero, so
+its measurement is the innovation ``y`` itself; filterpy's Joseph form). Around it stays what makes it an
+error-state filter: the nominal state is integrated here, and ``kf.x = K y`` is injected into it and reset
+to zero after each update. Consider (Schmidt) states are handled after filterpy's update: for the optimal
+gain the Joseph form is ``P - K S Kᵀ``, and a Schmidt update differs from it only in keeping the consider
+block of ``P`` and not moving the consider states, so those are put back. Today's own numpy version of the
+filter is :mod:`.reference_ekf` (tests and benches only).
+
+Why a VO scale consider state: stereo VO measures distance a few tenths of a percent long or short for a
+whole drive (calibration, disparity bias), and the wheel scale ``c`` is fitted to it, so every position
+source shares that error. White per-frame noise averages it away and the filter became over-confident
+along track (2-D position NEES 14 on hil_sim's default, about 50 on long). The VO translation is modelled
+as ``(1 + s) t`` with ``s`` a random constant of σ ``vo_scale_sigma``, never estimated (nothing on board
+observes it) but considered: its variance flows through the cross-covariances into the position.
+
+Every measurement is gated on its NIS, filterpy's Mahalanobis distance squared (``kf.mahalanobis²``), before
+it is kept: over the chi-square gate of its dimension (robot_localization's Mahalanobis gate, PX4 EKF2's
+innovation test) the update is undone (filterpy's prior ``P`` restored, ``kf.x`` zeroed), counted as
+rejected, and the state is left untouched. A run of rejections says the filter itself is off:
+``scale_reset_after_wheel_rejections`` wheel or ``scale_reset_after_vo_rejections`` VO rejections in a row
+re-open the odometry-scale variance (for VO together with the velocity it implies), and after
+``*_readmit_after_rejections`` in a row the next measurement is re-admitted: the kinematic part of ``P``
+(position, attitude, velocity, wheel scale and the clone) is inflated by the smallest power of two that
+brings its NIS to the dimension's mean, at most ``readmit_max_inflation``, and it is applied (reason
+``"readmitted"``); one needing more stays out, and the next is tried. After a gap or an impact the true
+motion is then taken back instead of being rejected from then on.
+
+A gyro-bias step (a few mrad/s, far outside the bias random walk) is estimated away by the filter itself,
+slowly (the wheel yaw rate and VO rotation observe it; tens of seconds), and caught by a monitor: the bias
+estimate now against the one ``gyro_bias_monitor_time_s`` ago, in units of what the random walk and the
+two estimates' variances allow. (Whitened innovations were tried first: the filter absorbs a 4 mrad/s step
+so quickly that they stay within noise.) Over ``gyro_bias_monitor_sigmas`` the gyro-bias variance is
+re-opened to its initial value, so the rest of the step is estimated within seconds, and the step is
+counted (``FilterState.gyro_bias_resets``, the localiser's `gyro_bias_resets` telemetry) for FDIR to watch.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
+from filterpy.kalman import KalmanFilter
 from numpy.typing import ArrayLike, NDArray
 
 from .chi2 import chi2_quantile
-from .kalman import innovation, kalman_gain, optimal_covariance_update
 from .models import (
     ACCEL_BIAS,
     ATTITUDE,
     CLONE_ATTITUDE,
     CLONE_POSITION,
     GYRO_BIAS,
-    N_AUGMENTED,
+    N_FILTER,
     N_STATE,
     POSITION,
     SCALE,
     VELOCITY,
+    VO_SCALE,
     body_motion_from_camera,
     fill_transition,
     gravity_model,
@@ -93,9 +126,17 @@ REASON_NO_IMU = "no_imu"
 REASON_MOVING = "moving"
 REASON_NO_REFERENCE = "no_reference_frame"
 REASON_BAD_S = "bad_innovation_covariance"
+REASON_READMITTED = "readmitted"
+APPLIED_REASONS = frozenset({REASON_ACCEPTED, REASON_READMITTED})
 
 _CLONED = slice(0, 6)
 _CLONE = slice(16, 22)
+_NOT_CLONE = np.r_[0:16, 22:N_FILTER]
+_KINEMATIC = np.r_[0:9, SCALE, 16:22]
+"""Position, attitude, velocity, the wheel-odometry scale and the clone: what a re-admission inflates (the
+biases are left: they change slowly, and inflating them would let one measurement drag them)."""
+_MONITOR_PERIOD_S = 0.5
+"""The gyro-bias monitor samples the bias estimate at most this often."""
 _NOMINAL_IMU_RATE_HZ = 100.0
 """Used only to weigh a single IMU sample when no averaging interval is available."""
 
@@ -104,7 +145,8 @@ _NOMINAL_IMU_RATE_HZ = 100.0
 class UpdateResult:
     """Outcome of one measurement update, for telemetry and events.
 
-    ``reason`` is ``"accepted"`` or why it was not applied: ``"nis_gate"`` (rejected as an outlier),
+    ``reason`` is ``"accepted"``, ``"readmitted"`` (over the gate after a run of rejections, applied with the
+    kinematic covariance inflated), or why it was not applied: ``"nis_gate"`` (rejected as an outlier),
     ``"stale"``, ``"no_imu"``, ``"moving"``, ``"no_reference_frame"``, ``"bad_innovation_covariance"``.
     ``innovation`` (``y``), ``innovation_covariance`` (``S``) and ``nis`` are ``nan`` when the update was
     skipped before they could be computed.
@@ -119,6 +161,10 @@ class UpdateResult:
     gate: float
     rejected_count: int
     """Total NIS-gate rejections of this sensor so far (so the caller can raise an event)."""
+    inflation: float = 1.0
+    """Factor applied to the kinematic covariance to re-admit this measurement (1 otherwise)."""
+    gyro_bias_reset: bool = False
+    """This update made the gyro-bias monitor declare a bias step (and re-open the bias variance)."""
 
 
 @dataclass(frozen=True)
@@ -165,6 +211,14 @@ class FilterState:
     slip: SlipEstimate
     scale_reopenings: int = 0
     """How often repeated wheel or VO rejections have re-opened the odometry-scale variance."""
+    readmissions: int = 0
+    """Measurements re-admitted after a run of gate rejections (all sensors)."""
+    gyro_bias_resets: int = 0
+    """Gyro-bias steps declared by the monitor (each re-opened the gyro-bias variance)."""
+    gyro_bias_monitor: float = 0.0
+    """Largest |mean whitened innovation| of the gyro-bias monitor, in units of its threshold (1 = alarm)."""
+    vo_scale_sigma: float = 0.0
+    """σ of the VO scale consider parameter (constant)."""
 
     @property
     def roll_pitch_yaw(self) -> tuple[float, float, float]:
@@ -198,6 +252,10 @@ class FilterCheckpoint:
     scale_reopenings: int
     reported_timed_out: frozenset[str]
     slip: SlipCheckpoint
+    readmissions: int = 0
+    gyro_bias_resets: int = 0
+    monitor_history: tuple[tuple[float, FloatArray, FloatArray], ...] = ()
+    monitor_level: float = 0.0
 
     @property
     def finite(self) -> bool:
@@ -236,7 +294,11 @@ class _SensorRecord:
 
 
 class RoverEKF:
-    """Error-state EKF fusing IMU, wheel odometry, visual odometry and gravity direction."""
+    """Error-state EKF fusing IMU, wheel odometry, visual odometry and gravity direction, on filterpy.
+
+    ``kf`` is the :class:`filterpy.kalman.KalmanFilter` that holds the error state and its covariance and
+    runs every predict and update; ``P`` is ``kf.P``.
+    """
 
     def __init__(self, params: RoverEKFParams | None = None, initial: InitialState | None = None) -> None:
         self.params = params if params is not None else RoverEKFParams()
@@ -245,7 +307,7 @@ class RoverEKF:
         self.t = _as_time(initial.t, "InitialState.t")
         # Additive parts of the nominal state, laid out like the error state so one ``+=`` injects a
         # correction; the attitude slots stay zero (attitudes live in the quaternions).
-        self._x = np.zeros(N_AUGMENTED)
+        self._x = np.zeros(N_FILTER)
         self._p, self._v = self._x[POSITION], self._x[VELOCITY]
         self._bg, self._ba = self._x[GYRO_BIAS], self._x[ACCEL_BIAS]
         self._clone_p = self._x[CLONE_POSITION]
@@ -267,20 +329,26 @@ class RoverEKF:
         variances[GYRO_BIAS] = p.initial_gyro_bias_sigma**2
         variances[ACCEL_BIAS] = p.initial_accel_bias_sigma**2
         variances[SCALE] = p.initial_odometry_scale_sigma**2 if self._scale_enabled else 0.0
-        self.P = np.zeros((N_AUGMENTED, N_AUGMENTED))
-        self.P[:N_STATE, :N_STATE] = np.diag(variances)
+        self._zero_dx = np.zeros(N_FILTER)
+        self._zero_dx.flags.writeable = False
+        self.kf = KalmanFilter(dim_x=N_FILTER, dim_z=6)
+        self.kf.x = self._zero_dx
+        P = np.zeros((N_FILTER, N_FILTER))
+        P[:N_STATE, :N_STATE] = np.diag(variances)
+        P[VO_SCALE, VO_SCALE] = p.vo_scale_sigma**2
+        self.kf.P = P
         self._clone_q = self._q.copy()
         self._clone_t: float | None = None
         self._clone_current_frame(None)
 
-        self._F = np.eye(N_AUGMENTED)
-        noise_rates = np.zeros(N_AUGMENTED)
+        self._F = np.eye(N_FILTER)
+        noise_rates = np.zeros(N_FILTER)
         noise_rates[ATTITUDE] = p.gyro_noise_density**2
         noise_rates[VELOCITY] = p.accel_noise_density**2
         noise_rates[GYRO_BIAS] = p.gyro_bias_random_walk**2
         noise_rates[ACCEL_BIAS] = p.accel_bias_random_walk**2
         self._Q_rate = np.diag(noise_rates)
-        self._Q_dt, self._Q = 0.0, np.zeros((N_AUGMENTED, N_AUGMENTED))
+        self._Q_dt, self._Q = 0.0, np.zeros((N_FILTER, N_FILTER))
         self._wheel_noise = np.diag(
             [p.wheel_speed_noise**2, p.lateral_velocity_noise**2, p.vertical_velocity_noise**2, 0.0]
         )
@@ -291,6 +359,17 @@ class RoverEKF:
             SENSOR_VO: chi2_quantile(p.vo_gate_probability, 6),
             SENSOR_ACCEL: chi2_quantile(p.accel_gate_probability, 3),
         }
+        self._readmit_after = {
+            SENSOR_WHEEL: p.wheel_readmit_after_rejections,
+            SENSOR_VO: p.vo_readmit_after_rejections,
+            SENSOR_ACCEL: p.accel_readmit_after_rejections,
+        }
+        self._consider_always = (VO_SCALE,) if p.vo_scale_sigma > 0.0 else ()
+        self._readmissions = 0
+        self._gyro_bias_resets = 0
+        self._monitor_history: deque[tuple[float, FloatArray, FloatArray]] = deque()
+        """(t, gyro-bias estimate, its variances) every ``_MONITOR_PERIOD_S`` over the monitor window."""
+        self._monitor_level = 0.0
 
         self._last_imu: FloatArray | None = None
         self._imu_integral = np.zeros(6)
@@ -312,6 +391,15 @@ class RoverEKF:
         self._scale_reopenings = 0
         self._reported_timed_out: set[str] = set()
         self._slip = SlipEstimator(p.slip_window_s, p.slip_min_wheel_distance_m)
+
+    @property
+    def P(self) -> FloatArray:
+        """The error-state covariance: filterpy's ``kf.P`` (23×23, ``models`` order)."""
+        return cast(FloatArray, self.kf.P)
+
+    @P.setter
+    def P(self, value: FloatArray) -> None:
+        self.kf.P = value
 
     # ------------------------------------------------------------------ prediction
 
@@ -348,13 +436,13 @@ class RoverEKF:
 
         F = self._F
         fill_transition(F, R, R_step, specific_force, dt, decay)
-        P = F @ self.P @ F.T
         if dt != self._Q_dt:
             self._Q_dt, self._Q = dt, self._Q_rate * dt
-        P += self._Q
+        Q = self._Q
         if scale_varies:
-            P[SCALE, SCALE] += self.params.odometry_scale_sigma**2 * (1.0 - decay * decay)
-        self.P = P
+            Q = Q.copy()
+            Q[SCALE, SCALE] += self.params.odometry_scale_sigma**2 * (1.0 - decay * decay)
+        self.kf.predict(F=F, Q=Q)
         self._imu_integral += sample * dt
         self._imu_time += dt
 
@@ -382,7 +470,7 @@ class RoverEKF:
 
         c = float(self._x[SCALE])
         gyro_rate_z = float(imu_mean[2])
-        h, H = wheel_model(self._R, self._v, c, float(self._bg[2]), gyro_rate_z)
+        h, H = wheel_model(self._R, self._v, c, float(self._bg[2]), gyro_rate_z, N_FILTER)
         p = self.params
         yaw_rate_body = gyro_rate_z - float(self._bg[2])
         yaw_variance = p.wheel_yaw_rate_noise**2 + c * c * p.gyro_noise_density**2 / averaging_time
@@ -430,7 +518,7 @@ class RoverEKF:
         ):
             return self._skip(record, REASON_MOVING, 3)
 
-        h, H = gravity_model(self._R, self._ba, p.gravity_m_s2)
+        h, H = gravity_model(self._R, self._ba, p.gravity_m_s2, N_FILTER)
         y = accel_b - linear_accel - h
         R_meas = np.diag(p.accel_attitude_noise**2 + p.accel_noise_density**2 / averaging_time + linear_accel_variance)
         return self._apply(record, y, H, R_meas)
@@ -476,7 +564,7 @@ class RoverEKF:
         self._last_vo_time = max(self._last_vo_time, t)
 
         R_pred, t_pred, H = visual_odometry_model(
-            quat_to_matrix(self._clone_q), self._clone_p, self._R, self._p, self._R_bc, self._p_bc
+            quat_to_matrix(self._clone_q), self._clone_p, self._R, self._p, self._R_bc, self._p_bc, N_FILTER
         )
         y = np.concatenate((t_meas - t_pred, so3_log(R_pred.T @ R_meas)))
         result = self._apply(record, y, H, R_noise)
@@ -527,6 +615,10 @@ class RoverEKF:
             degraded=any(record.timed_out for record in self._sensors.values()),
             slip=self._slip.estimate(),
             scale_reopenings=self._scale_reopenings,
+            readmissions=self._readmissions,
+            gyro_bias_resets=self._gyro_bias_resets,
+            gyro_bias_monitor=self._monitor_level,
+            vo_scale_sigma=math.sqrt(float(self.P[VO_SCALE, VO_SCALE])),
         )
 
     def checkpoint(self) -> FilterCheckpoint:
@@ -543,14 +635,16 @@ class RoverEKF:
             sensors=tuple(record.snapshot() for record in self._sensors.values()),
             start_time=self._start_time, last_vo_time=self._last_vo_time,
             scale_reopenings=self._scale_reopenings, reported_timed_out=frozenset(self._reported_timed_out),
-            slip=self._slip.checkpoint(),
+            slip=self._slip.checkpoint(), readmissions=self._readmissions,
+            gyro_bias_resets=self._gyro_bias_resets, monitor_level=self._monitor_level,
+            monitor_history=tuple((t, _frozen(b), _frozen(v)) for t, b, v in self._monitor_history),
         )
 
     def resume(self, checkpoint: FilterCheckpoint) -> None:
         """Take the state of ``checkpoint`` (from a filter with the same parameters); ValueError if it is
         malformed or not finite, and then the filter is left as it was."""
-        shapes = {"x": (checkpoint.x, (N_AUGMENTED,)), "quaternion": (checkpoint.quaternion, (4,)),
-                  "covariance": (checkpoint.covariance, (N_AUGMENTED, N_AUGMENTED)),
+        shapes = {"x": (checkpoint.x, (N_FILTER,)), "quaternion": (checkpoint.quaternion, (4,)),
+                  "covariance": (checkpoint.covariance, (N_FILTER, N_FILTER)),
                   "clone_quaternion": (checkpoint.clone_quaternion, (4,)),
                   "imu_integral": (checkpoint.imu_integral, (6,))}
         for name, (value, shape) in shapes.items():
@@ -567,6 +661,7 @@ class RoverEKF:
         self._q = checkpoint.quaternion.copy()
         self._R = quat_to_matrix(self._q)
         self.P = checkpoint.covariance.copy()
+        self.kf.x = self._zero_dx
         self._clone_q = checkpoint.clone_quaternion.copy()
         self._clone_t = checkpoint.clone_t
         self._last_imu = None if checkpoint.last_imu is None else checkpoint.last_imu.copy()
@@ -588,6 +683,10 @@ class RoverEKF:
         self._last_vo_time = checkpoint.last_vo_time
         self._scale_reopenings = checkpoint.scale_reopenings
         self._reported_timed_out = set(checkpoint.reported_timed_out)
+        self._readmissions = checkpoint.readmissions
+        self._gyro_bias_resets = checkpoint.gyro_bias_resets
+        self._monitor_history = deque((t, b.copy(), v.copy()) for t, b, v in checkpoint.monitor_history)
+        self._monitor_level = checkpoint.monitor_level
 
     # ------------------------------------------------------------------ internals
 
@@ -608,42 +707,149 @@ class RoverEKF:
         return None
 
     def _apply(self, record: _SensorRecord, y: FloatArray, H: FloatArray, R: FloatArray) -> UpdateResult:
-        """Gate on NIS, then update ``P`` and inject the correction ``K y`` into the nominal state."""
+        """Update on filterpy, gate on its Mahalanobis distance, undo it if rejected, else inject ``K y``."""
         gate = self._gates[record.name]
-        inn = innovation(self.P, H, R, y)
-        record.last_nis = inn.nis
+        prior = self.P
+        nis = self._filterpy_update(prior, y, H, R)
+        inflation = 1.0
+        S = self.kf.S
+        record.last_nis = nis
         record.last_innovation = y
-        if not math.isfinite(inn.nis):
+        applied_from = prior
+        if math.isfinite(nis) and nis > gate and self._readmission_due(record):
+            inflation = self._readmission_inflation(prior, H, R, y, gate)
+            if inflation > 1.0:
+                applied_from = _inflated(prior, inflation)
+                self._filterpy_update(applied_from, y, H, R)
+        if not math.isfinite(nis):
+            self._undo_update(prior)
             record.skipped += 1
             record.last_reason = REASON_BAD_S
-        elif inn.nis > gate:
+        elif nis > gate and inflation == 1.0:
+            self._undo_update(prior)
             record.rejected += 1
             record.consecutive_rejections += 1
             record.last_reason = REASON_GATE
             self._reopen_scale_after_rejections(record)
         else:
-            K = kalman_gain(inn)
-            P = optimal_covariance_update(self.P, inn, K)
-            if not self._scale_varies():
-                # Schmidt (consider) update: the scale keeps its value and variance; for the optimal
-                # gains of the other states the Joseph form reduces to this.
-                K[SCALE] = 0.0
-                P[SCALE, SCALE] = self.P[SCALE, SCALE]
-            self.P = P
-            self._inject(K @ y)
+            self._keep_update(applied_from)
             record.accepted += 1
             record.consecutive_rejections = 0
-            record.last_reason = REASON_ACCEPTED
+            record.last_reason = REASON_ACCEPTED if inflation == 1.0 else REASON_READMITTED
+            self._readmissions += inflation > 1.0
+        bias_reset = record.last_reason == REASON_ACCEPTED and self._monitor_gyro_bias()
         return UpdateResult(
             sensor=record.name,
-            accepted=record.last_reason == REASON_ACCEPTED,
-            nis=inn.nis,
+            accepted=record.last_reason in APPLIED_REASONS,
+            nis=nis,
             innovation=y.copy(),
-            innovation_covariance=inn.S,
+            innovation_covariance=S,
             reason=record.last_reason,
             gate=gate,
             rejected_count=record.rejected,
+            inflation=inflation,
+            gyro_bias_reset=bias_reset,
         )
+
+    def _filterpy_update(self, prior: FloatArray, y: FloatArray, H: FloatArray, R: FloatArray) -> float:
+        """``kf.update`` from ``prior`` with the innovation as measurement (the error state is zero); NIS."""
+        kf = self.kf
+        kf.P = prior
+        kf.x = self._zero_dx
+        try:
+            kf.update(y, R=R, H=H)
+        except np.linalg.LinAlgError:
+            kf.S = np.full((y.size, y.size), math.nan)
+            return math.nan
+        try:
+            nis = float(kf.mahalanobis) ** 2
+        except ValueError:  # yᵀ S⁻¹ y < 0: S is not positive definite
+            return math.nan
+        return nis if math.isfinite(nis) else math.nan
+
+    def _undo_update(self, prior: FloatArray) -> None:
+        """A measurement not applied: filterpy's prior covariance back, error state zero."""
+        self.kf.P = prior
+        self.kf.x = self._zero_dx
+
+    def _keep_update(self, prior: FloatArray) -> None:
+        """Schmidt-correct filterpy's posterior for the consider states, inject ``kf.x``, reset it."""
+        kf = self.kf
+        dx = kf.x
+        P = kf.P
+        consider = self._consider_always if self._scale_varies() else (*self._consider_always, SCALE)
+        for i in consider:
+            dx[i] = 0.0
+            for j in consider:
+                P[i, j] = prior[i, j]
+        kf.P = 0.5 * (P + P.T)
+        kf.x = self._zero_dx
+        self._inject(dx)
+
+    def _readmission_due(self, record: _SensorRecord) -> bool:
+        every = self._readmit_after.get(record.name, 0)
+        return every > 0 and record.consecutive_rejections + 1 >= every
+
+    def _readmission_inflation(
+        self, prior: FloatArray, H: FloatArray, R: FloatArray, y: FloatArray, gate: float
+    ) -> float:
+        """The smallest power of two by which the kinematic covariance must grow for this measurement's NIS
+        to reach its mean (the dimension); 1 if even ``readmit_max_inflation`` is not enough."""
+        factor = 2.0
+        while factor <= self.params.readmit_max_inflation:
+            S_inflated = H @ _inflated(prior, factor) @ H.T + R
+            try:
+                nis = float(y @ np.linalg.solve(S_inflated, y))
+            except np.linalg.LinAlgError:
+                return 1.0
+            if nis <= min(float(y.size), gate):
+                return factor
+            factor *= 2.0
+        return 1.0
+
+    def _monitor_gyro_bias(self) -> bool:
+        """Compare the gyro-bias estimate with the one ``gyro_bias_monitor_time_s`` ago; True on a bias step.
+
+        The random walk lets the true bias move by ``σ_rw² W`` in that window and each estimate is uncertain
+        by its own variance; the sum of the three is a conservative variance of the difference (the two
+        estimates share information, so the true one is smaller). A change larger than
+        ``gyro_bias_monitor_sigmas`` of it is a step. Only while VO is arriving: without it wheel slip is
+        not estimated, and slip while turning pulls the bias estimate through the wheel yaw rate like a step
+        would (8 false alarms on a wheel+IMU drive through 30-50 % slip patches).
+        """
+        p = self.params
+        window = p.gyro_bias_monitor_time_s
+        history = self._monitor_history
+        if not self._scale_varies():
+            history.clear()
+            return False
+        if p.gyro_bias_monitor_sigmas <= 0.0 or (history and self.t - history[-1][0] < _MONITOR_PERIOD_S):
+            return False
+        variance = np.diag(self.P)[GYRO_BIAS].copy()
+        history.append((self.t, self._bg.copy(), variance))
+        while len(history) > 1 and history[1][0] <= self.t - window:
+            history.popleft()
+        t0, bias0, variance0 = history[0]
+        if self.t - t0 < window:
+            return False
+        allowed = variance0 + variance + p.gyro_bias_random_walk**2 * (self.t - t0)
+        level = float(np.max(np.abs(self._bg - bias0) / np.sqrt(allowed))) / p.gyro_bias_monitor_sigmas
+        self._monitor_level = level
+        if level <= 1.0:
+            return False
+        self._reopen_gyro_bias()
+        return True
+
+    def _reopen_gyro_bias(self) -> None:
+        """A gyro-bias step: raise its variance to at least the initial one (a PSD addition), so the next
+        measurements re-estimate it quickly; restart the monitor's history."""
+        floor = self.params.initial_gyro_bias_sigma**2
+        P = self.P
+        for i in range(GYRO_BIAS.start, GYRO_BIAS.stop):
+            P[i, i] = max(float(P[i, i]), floor)
+        self._monitor_history.clear()
+        self._monitor_level = 0.0
+        self._gyro_bias_resets += 1
 
     def _reopen_scale_after_rejections(self, record: _SensorRecord) -> None:
         """Every N consecutive wheel or VO rejections while VO is arriving, re-open the scale variance.
@@ -666,7 +872,7 @@ class RoverEKF:
         added = self.params.odometry_scale_sigma**2 - float(self.P[SCALE, SCALE])
         if added <= 0.0:
             return
-        direction = np.zeros(N_AUGMENTED)
+        direction = np.zeros(N_FILTER)
         direction[SCALE] = 1.0
         if record.name == SENSOR_VO:
             forward = self._R[:, 0]
@@ -697,7 +903,7 @@ class RoverEKF:
             return
         forward = self._R[:, 0]
         velocity_per_scale = -(float(forward @ self._v) / float(self._x[SCALE])) * forward
-        direction = np.zeros(N_AUGMENTED)
+        direction = np.zeros(N_FILTER)
         direction[SCALE] = 1.0
         direction[VELOCITY] = velocity_per_scale
         direction[POSITION] = velocity_per_scale * frame_interval
@@ -758,10 +964,8 @@ class RoverEKF:
         self._clone_q = self._q.copy()
         self._clone_t = t
         P = self.P
-        P[_CLONE, :] = 0.0
-        P[:, _CLONE] = 0.0
-        P[_CLONE, :N_STATE] = P[_CLONED, :N_STATE]
-        P[:N_STATE, _CLONE] = P[:N_STATE, _CLONED]
+        P[_CLONE, _NOT_CLONE] = P[_CLONED, _NOT_CLONE]
+        P[_NOT_CLONE, _CLONE] = P[_NOT_CLONE, _CLONED]
         P[_CLONE, _CLONE] = P[_CLONED, _CLONED]
 
     def _mark_received(self, record: _SensorRecord, t: float) -> None:
@@ -781,6 +985,18 @@ class RoverEKF:
             gate=self._gates.get(record.name, math.inf),
             rejected_count=record.rejected,
         )
+
+
+def _inflated(P: FloatArray, factor: float) -> FloatArray:
+    """``D P D`` with ``D`` = sqrt(factor) on the kinematic states, 1 elsewhere: positive semi-definite
+    whenever ``P`` is (a congruence), the kinematic block times ``factor``, its cross terms times sqrt."""
+    return _cross_inflation(P, math.sqrt(factor))
+
+
+def _cross_inflation(P: FloatArray, root: float) -> FloatArray:
+    scale = np.ones(P.shape[0])
+    scale[_KINEMATIC] = root
+    return P * np.outer(scale, scale)
 
 
 def _frozen(array: FloatArray) -> FloatArray:

@@ -44,6 +44,32 @@ class RoverEKFParams:
     ``odometry_scale_sigma²``, together with the velocity it implies (a scale pulled off by bad VO makes
     every good VO look like an outlier). In a consistent filter three in a row at the 0.999 gate happen by
     chance about once in 10⁹ updates; on bench_vo_drive's fused traverses 5 was too slow to unlock one drive."""
+    vo_scale_sigma: float = 0.002
+    """σ of the VO translation scale error (stereo VO over- or under-measures distance by a few tenths of a
+    percent for a whole drive: a bias, which white per-frame noise cannot express). A Schmidt consider
+    parameter: never estimated, but its variance is carried into the position covariance along track.
+    0 removes it. 0.2 %: on hil_sim's default, long and slope (2 seeds each, bench_filter_consistency) the
+    2-D position NEES is inside its bound on all three; 0.4 % made slope under-confident (NEES 0.16)."""
+    wheel_readmit_after_rejections: int = 0
+    """After this many consecutive gate rejections of the wheels, the next one is admitted with the
+    kinematic covariance (position, attitude, velocity, wheel scale, clone) inflated until it fits; 0: never.
+    Off by default: wheels refused for a run are most often slipping, and re-admitting them (at 50) threw a
+    wheel+IMU-only drive through 30-50 % slip patches 140 % off instead of 17 %."""
+    vo_readmit_after_rejections: int = 5
+    """The same for VO, on by default: after a gap or an impact it is the filter, not the true motion VO
+    measures, that is wrong."""
+    accel_readmit_after_rejections: int = 0
+    """The same for the gravity-direction update (off: vibration and unmodelled acceleration, not the
+    filter, are what it is usually refused for)."""
+    readmit_max_inflation: float = 64.0
+    """Largest covariance factor a re-admission may apply (σ times 8); a measurement that would need more
+    stays out. Unbounded inflation let one re-admitted VO throw a 30 %-wrong filter kilometres off."""
+    gyro_bias_monitor_time_s: float = 10.0
+    """Window of the gyro-bias monitor: it compares the bias estimate with the one this long ago."""
+    gyro_bias_monitor_sigmas: float = 5.0
+    """The monitor declares a gyro-bias step when the estimate moved by more than this many σ of what the
+    random walk and the two estimates' variances allow; it then re-opens the gyro-bias variance (so the
+    step is estimated away quickly) and counts it (`gyro_bias_resets`). 0: off."""
     wheel_speed_noise: float = 0.005
     """σ of the wheel-derived forward speed, m/s."""
     wheel_yaw_rate_noise: float = 0.01
@@ -90,13 +116,14 @@ class RoverEKFParams:
             "odometry_scale_vo_window_s",
             "wheel_speed_noise", "wheel_yaw_rate_noise", "lateral_velocity_noise", "vertical_velocity_noise",
             "accel_attitude_noise", "static_accel_tolerance", "static_gyro_tolerance",
-            "max_measurement_lag_s", "vo_frame_time_tolerance_s", "slip_window_s",
+            "max_measurement_lag_s", "vo_frame_time_tolerance_s", "slip_window_s", "gyro_bias_monitor_time_s",
             "slip_min_wheel_distance_m", "initial_position_sigma", "initial_tilt_sigma",
             "initial_yaw_sigma", "initial_velocity_sigma",
         )  # fmt: skip
         non_negative = (
             "gyro_bias_random_walk", "accel_bias_random_walk", "odometry_scale_sigma",
             "initial_gyro_bias_sigma", "initial_accel_bias_sigma", "initial_odometry_scale_sigma",
+            "vo_scale_sigma", "gyro_bias_monitor_sigmas",
         )  # fmt: skip
         for name in positive:
             value = getattr(self, name)
@@ -110,6 +137,14 @@ class RoverEKFParams:
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise ValueError(f"RoverEKFParams.{name} must be a positive integer, got {value!r}")
+        for name in ("wheel_readmit_after_rejections", "vo_readmit_after_rejections", "accel_readmit_after_rejections"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                raise ValueError(f"RoverEKFParams.{name} must be a non-negative integer (0: never), got {value!r}")
+        if not (math.isfinite(self.readmit_max_inflation) and self.readmit_max_inflation >= 1.0):
+            raise ValueError(
+                f"RoverEKFParams.readmit_max_inflation must be at least 1, got {self.readmit_max_inflation}"
+            )
         for name in ("wheel_gate_probability", "vo_gate_probability", "accel_gate_probability"):
             value = getattr(self, name)
             if not 0.0 < value <= 1.0:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -74,6 +75,11 @@ class SimConfig:
     wheelbase_m: float = 1.4
     vo_translation_sigma_m: float = 0.004
     vo_rotation_sigma_rad: float = 0.002
+    vo_scale_bias: float = 0.0
+    """VO translation is measured ``(1 + vo_scale_bias)`` times the truth, for the whole drive (stereo VO's
+    scale error from calibration and disparity bias, a few tenths of a percent)."""
+    gyro_bias_step: tuple[float, float, float, float] = (math.inf, 0.0, 0.0, 0.0)
+    """``(t_s, x, y, z)``: the gyro bias jumps by ``(x, y, z)`` rad/s at ``t_s`` (an IMU fault)."""
     camera_to_body_rotation: tuple[tuple[float, ...], ...] = MAST_CAMERA_TO_BODY
     camera_position_body: tuple[float, float, float] = (0.6, 0.0, 1.9)
 
@@ -181,6 +187,8 @@ def simulate_drive(config: SimConfig, rng: np.random.Generator) -> SimulatedDriv
     gyro_bias = np.asarray(config.gyro_bias_mean) + _random_walk(
         rng, config.gyro_bias_sigma, config.gyro_bias_random_walk, dt, count
     )
+    step_t, *step = config.gyro_bias_step
+    gyro_bias[t_all[:count] >= step_t] += np.asarray(step)
     accel_bias = _random_walk(rng, config.accel_bias_sigma, config.accel_bias_random_walk, dt, count)
     truth = Truth(
         t=t_all[:count],
@@ -255,15 +263,17 @@ def run_filter(
     record_every: int = 100,
     initial_error_rng: np.random.Generator | None = None,
     keep_results: bool = False,
+    filter_type: Callable[[RoverEKFParams, InitialState], RoverEKF] = RoverEKF,
 ) -> FilterRun:
     """Replay a drive through a :class:`RoverEKF` in time order and record its estimates.
 
     With ``initial_error_rng`` the filter starts from the truth perturbed by a draw from its own initial
     covariance (position, attitude, velocity); biases always start at zero with the simulator's bias σ.
+    ``filter_type`` builds the filter (the reference filter of :mod:`.reference_ekf` for comparisons).
     """
     truth = drive.truth
     initial = _initial_state(truth, params, initial_error_rng)
-    ekf = RoverEKF(params, initial)
+    ekf = filter_type(params, initial)
     config = drive.config
     wheel_every = config.imu_rate_hz // config.wheel_rate_hz
     attitude_every = config.imu_rate_hz // attitude_rate_hz
@@ -467,7 +477,7 @@ def _vo_samples(
                 t_prev=float(truth.t[previous]),
                 t=float(truth.t[current]),
                 R=R_true @ so3_exp(-error[3:]),
-                t_vec=t_true - error[:3],
+                t_vec=(1.0 + config.vo_scale_bias) * t_true - error[:3],
                 cov=cov.copy(),
             )
         )

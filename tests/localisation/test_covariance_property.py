@@ -45,6 +45,10 @@ def test_covariance_stays_symmetric_positive_definite(ops, gates_open):
         accel_gate_probability=probability,
         static_accel_tolerance=10.0,
         static_gyro_tolerance=10.0,
+        # Re-admit after every second rejection, so that inflated updates are part of the sequences.
+        wheel_readmit_after_rejections=2,
+        vo_readmit_after_rejections=2,
+        accel_readmit_after_rejections=2,
     )
     ekf = RoverEKF(params)
     t = 0.0

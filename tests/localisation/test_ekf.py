@@ -222,6 +222,9 @@ def test_noise_free_drive_is_tracked_to_millimetres():
         accel_noise_density=1e-4,
         initial_gyro_bias_sigma=1e-6,
         initial_accel_bias_sigma=1e-4,
+        # This drive's VO has no scale error: with the default 0.2 % VO-scale consider state the filter
+        # (rightly) trusts VO distance only to 0.2 %, i.e. 2 cm over 10 m, not to millimetres.
+        vo_scale_sigma=0.0,
     )
     run = run_filter(drive, params, use_accel_attitude=False)
     error = np.linalg.norm(run.position - drive.truth.position[run.tick], axis=1)
@@ -292,7 +295,10 @@ def test_repeated_vo_rejections_reopen_a_wrong_odometry_scale():
     drive = simulate_drive(config, np.random.default_rng(11))
     tuning = {"vo_timeout_s": None, "odometry_scale_time_constant_s": 1e4, "initial_odometry_scale_sigma": 0.005}
     locked, locked_accepted, locked_error = _replay_from_a_wrong_scale(
-        drive, ekf_params_for(config, scale_reset_after_vo_rejections=10**6, **tuning), 1.3
+        # Re-admission after a run of rejections (vo_readmit_after_rejections) would unlock this filter
+        # too (that is what it is for); off here, so the baseline shows the lock the reopening undoes.
+        drive, ekf_params_for(config, scale_reset_after_vo_rejections=10**6, vo_readmit_after_rejections=0,
+                              **tuning), 1.3
     )
     assert sum(locked_accepted) < 0.1 * len(locked_accepted)
     assert locked.scale_reopenings == 0
@@ -347,7 +353,13 @@ def test_vo_arriving_late_meets_a_scale_uncertainty_grown_over_the_gap():
     config = SimConfig(distance_m=4.0, slip_patches=(SlipPatch(0.0, 10.0, 0.25),),
                        vo_translation_sigma_m=0.001, vo_rotation_sigma_rad=0.0005)
     drive = simulate_drive(config, np.random.default_rng(5))
-    params = ekf_params_for(config, vo_timeout_s=None, scale_reset_after_vo_rejections=10**6)
+    # No VO scale consider state here: this drive's VO has no scale error, and with a 0.4 % one the
+    # re-fitted scale was 1.2833 instead of 1.2846, just over this test's margin (which is about the
+    # catch-up variance, not the VO scale). No gyro-bias monitor either: 25 % slip before any VO pulls the
+    # bias estimate through the wheel yaw rate by more than the monitor allows, so it declares a step
+    # (the estimate did jump) and re-opens the bias, which moves the scale to 1.2805.
+    params = ekf_params_for(config, vo_timeout_s=None, scale_reset_after_vo_rejections=10**6, vo_scale_sigma=0.0,
+                            gyro_bias_monitor_sigmas=0.0)
     ekf, results = _first_vo_after(drive, params, 8.0)
     assert results and results[0].accepted, results[0].nis
     assert sum(r.accepted for r in results) >= len(results) - 1
