@@ -24,6 +24,23 @@ A file may `extends = "other.toml"` (a path relative to it): it is that file wit
 keys in place of the other's, and its `[params.<component>]` tables merged over the parameters of the
 components it inherits, so a variant (a split over processes, another CAN interface) states only
 what differs. What runs, and what a run records, is the merged deployment.
+
+Secure by default: a deployment requires signed ground commands (fsw.security) unless it is a test
+deployment that says otherwise, and only a test deployment may allow fault injection:
+
+```toml
+[scheduler]
+test_deployment = true            # for tests and campaigns only: may allow faults and unsigned commands
+allow_fault_injection = true      # the test port /sim/component_faults and fsw.INJECT_FAULT
+
+[security]
+require_signed_commands = true    # the default
+rover_id = "rover0"               # the rover the commands must name (default: bus.options.rover_id)
+keys_file = "~/.config/rover-fsw/keys/rover.toml"   # sessions the rover trusts (mode 0600); default:
+                                  # a key made for this run only (printed when the local console opens)
+replay_state_file = ""            # high-water marks (default: beside keys_file)
+local_console = true              # a single-process run opens `fsw command`'s endpoint on 127.0.0.1
+```
 """
 
 from __future__ import annotations
@@ -52,7 +69,16 @@ from fsw.messages import Message
 from fsw.msgs.core import Command, CommandResponse, Event, GroupTiming, HealthReport, TelemetryFrame
 from fsw.msgs.mission import StopCommanded
 from fsw.params import ParameterError, Params, load_params
-from fsw.scheduler import COMMAND_TOPIC, HEALTH_TOPIC, RESPONSE_TOPIC, TIMING_TOPIC, RateGroupSpec, RestartPolicy
+from fsw.scheduler import (
+    COMMAND_TOPIC,
+    HEALTH_TOPIC,
+    RESPONSE_TOPIC,
+    SECURITY_TOPIC,
+    TIMING_TOPIC,
+    RateGroupSpec,
+    RestartPolicy,
+)
+from fsw.security import DEFAULT_ROVER_ID, NAME_PATTERN
 
 
 class DeploymentError(ValueError):
@@ -79,6 +105,7 @@ FRAMEWORK_TOPICS: dict[str, type[Message]] = {
     COMMAND_TOPIC: Command,
     RESPONSE_TOPIC: CommandResponse,
     "/fsw/stops": StopCommanded,
+    SECURITY_TOPIC: TelemetryFrame,
 }
 """Topics the framework itself publishes (the scheduler, the command path, events, safe stops), besides
 `/tlm/<component>` (a TelemetryFrame for each component that declares telemetry)."""
@@ -120,6 +147,9 @@ class SchedulerEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     base_rate_hz: Positive = 100.0
     health_period_s: Positive = 1.0
     allow_fault_injection: bool = False
+    """Honour the fault-injection test port and fsw.INJECT_FAULT; only in a test deployment."""
+    test_deployment: bool = False
+    """A deployment for tests and campaigns, never for a rover: may allow faults and unsigned commands."""
 
 
 class BusEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -136,8 +166,24 @@ class RecorderEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class SecurityEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    require_signed_commands: bool = False
+    require_signed_commands: bool = True
+    rover_id: str = ""
+    """The rover id signed commands must name; empty: the bus's `rover_id` option, else "rover0"."""
     keys_file: str = ""
+    """The sessions the rover trusts (fsw.keys format, mode 0600); relative to the deployment file. Empty:
+    a key made for this run alone (for its local console), kept outside the checkout."""
+    replay_state_file: str = ""
+    """Where the per-session high-water marks persist; empty: beside `keys_file`."""
+    local_console: bool = False
+    """A single-process run opens a zenoh endpoint on a free 127.0.0.1 port for `fsw command`."""
+
+
+def rover_id_of(spec: DeploymentFile) -> str:
+    """The rover id commands must name: `security.rover_id`, else the bus's `rover_id`, else "rover0"."""
+    if spec.security.rover_id:
+        return spec.security.rover_id
+    bus_id = spec.bus.options.get("rover_id")
+    return bus_id if isinstance(bus_id, str) and bus_id else DEFAULT_ROVER_ID
 
 
 class ExternalEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -340,7 +386,7 @@ def _extended(table: dict[str, Any], *, source: str, path: Path | None,
         return table
     table = dict(table)
     name = table.pop("extends")
-    if not isinstance(name, str) or not name:
+    if not isinstance(name, str) or not name or "\0" in name:
         raise DeploymentError(f"{source}: extends: expected a deployment file name, got {name!r}")
     if path is None:
         raise DeploymentError(f"{source}: extends {name!r}: only a deployment read from a file can extend another")
@@ -529,6 +575,7 @@ def _validate_settings(spec: DeploymentFile, source: str) -> None:
     if spec.bus.backend not in BACKENDS:
         raise DeploymentError(f"{source}: bus.backend: unknown bus backend {spec.bus.backend!r} "
                               f"(known: {', '.join(sorted(BACKENDS))})")
+    _validate_security(spec, source)
     recorder = spec.recorder
     if recorder.compression not in RECORDER_COMPRESSIONS:
         raise DeploymentError(f"{source}: recorder.compression: must be one of {', '.join(RECORDER_COMPRESSIONS)}, "
@@ -538,6 +585,36 @@ def _validate_settings(spec: DeploymentFile, source: str) -> None:
             re.compile(pattern)
         except re.error as exc:
             raise DeploymentError(f"{source}: recorder.exclude[{i}]: bad pattern {pattern!r}: {exc}") from exc
+
+
+def _validate_security(spec: DeploymentFile, source: str) -> None:
+    """Secure by default: unsigned commands and fault injection only in a test deployment; the security
+    settings consistent with each other."""
+    sec, testing = spec.security, spec.scheduler.test_deployment
+    if spec.scheduler.allow_fault_injection and not testing:
+        raise DeploymentError(f"{source}: scheduler.allow_fault_injection: only a deployment marked for testing "
+                              f"(scheduler.test_deployment = true) may allow fault injection; use a test variant "
+                              f"(e.g. sil_test.toml, which extends sil.toml)")
+    if not sec.require_signed_commands and not testing:
+        raise DeploymentError(f"{source}: security.require_signed_commands: a rover accepts only signed ground "
+                              f"commands; false is allowed only in a test deployment (scheduler.test_deployment "
+                              f"= true)")
+    if sec.rover_id and not NAME_PATTERN.fullmatch(sec.rover_id):
+        raise DeploymentError(f"{source}: security.rover_id: {sec.rover_id!r} is not 1-64 of [A-Za-z0-9_-]")
+    rover = rover_id_of(spec)
+    if not NAME_PATTERN.fullmatch(rover):
+        raise DeploymentError(f"{source}: bus.options.rover_id: {rover!r} is not 1-64 of [A-Za-z0-9_-] (it is "
+                              f"the rover id signed commands name; set security.rover_id)")
+    if not sec.require_signed_commands:
+        unused = [k for k in ("keys_file", "replay_state_file") if getattr(sec, k)]
+        if sec.local_console:
+            unused.append("local_console")
+        if unused:
+            raise DeploymentError(f"{source}: security.{unused[0]}: set, but commands are not signed "
+                                  f"(security.require_signed_commands = false)")
+    if sec.replay_state_file and not sec.keys_file:
+        raise DeploymentError(f"{source}: security.replay_state_file: needs security.keys_file (a run's own key "
+                              f"keeps its marks with it)")
 
 
 def _validate_groups(spec: DeploymentFile, source: str) -> list[RateGroupSpec]:

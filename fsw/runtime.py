@@ -15,6 +15,7 @@ import json
 import os
 import platform
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -25,13 +26,97 @@ from typing import Any
 from bus import Bus, create_bus
 from fsw.clock import Clock, RealTimeClock, SimClock
 from fsw.deployment import Deployment
-from fsw.recorder import McapRecorder
+from fsw.recorder import McapRecorder, mission_epoch_ns, run_files
 from fsw.scheduler import Scheduler
-from fsw.security import CommandAuthenticator, load_keys
+from fsw.security import CommandAuthenticator
 from fsw.summary import MissionProbe
 from fsw.verdict import RECORDER_STOP, run_verdict
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+NUMBA_COMPILE_EVENT = "numba:compile"
+"""numba's event for compiling a kernel for a signature (fired on a cache miss, not on a cache load)."""
+_compile_announced = False
+"""Whether this process has said that it compiles numba kernels (said once, at the first compile)."""
+
+
+def numba_cache_place(dispatcher: Any = None) -> str:
+    """Where numba keeps its compiled kernels: NUMBA_CACHE_DIR when set, else the `__pycache__` folder
+    beside each kernel's source (the default, in a checkout and in an installed wheel alike; numba falls
+    back to a per-user cache folder where that one is not writable)."""
+    configured = os.environ.get("NUMBA_CACHE_DIR", "")
+    if configured:
+        return configured
+    path = getattr(getattr(dispatcher, "_cache", None), "_cache_path", None)
+    example = f", e.g. {path}" if isinstance(path, str) else ""
+    return f"the __pycache__ folder beside each kernel's source{example}"
+
+
+class CompileTimer:
+    """While active (a context manager), the seconds numba spends compiling kernels (outermost compiles
+    only; loading one from the cache is not a compile), so a run can keep JIT compilation out of its speed
+    figures. The first compile in the process is announced through `announce` (default: stderr). Does
+    nothing until numba is imported: what has not imported numba compiles nothing."""
+
+    def __init__(self, announce: Callable[[str], None] | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
+        self.total_s = 0.0
+        self.compiles = 0
+        self._announce = announce or _say_on_stderr
+        self._clock = clock or _perf_counter
+        self._depth = 0
+        self._started = 0.0
+        self._listener: Any = None
+
+    def on_start(self, dispatcher: Any) -> None:
+        """A compile begins (nested ones, of kernels a kernel calls, count in their caller's time)."""
+        global _compile_announced
+        if self._depth == 0:
+            if not _compile_announced:
+                _compile_announced = True
+                self._announce(f"compiling numba kernels (first run only: cached in {numba_cache_place(dispatcher)})")
+            self._started = self._clock()
+        self._depth += 1
+
+    def on_end(self) -> None:
+        self._depth -= 1
+        if self._depth == 0:
+            self.total_s += self._clock() - self._started
+            self.compiles += 1
+
+    def __enter__(self) -> CompileTimer:
+        if "numba" in sys.modules:
+            from numba.core import event
+
+            timer = self
+
+            class _Listener(event.Listener):
+                def on_start(self, ev: Any) -> None:
+                    timer.on_start(ev.data.get("dispatcher") if isinstance(ev.data, dict) else None)
+
+                def on_end(self, ev: Any) -> None:
+                    timer.on_end()
+
+            self._listener = _Listener()
+            event.register(NUMBA_COMPILE_EVENT, self._listener)
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._listener is not None:
+            from numba.core import event
+
+            event.unregister(NUMBA_COMPILE_EVENT, self._listener)
+            self._listener = None
+
+
+def _perf_counter() -> float:
+    """`time.perf_counter`, looked up at each call (the run's own clock of wall time)."""
+    return time.perf_counter()
+
+
+def _say_on_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 class StopOnSignal:
@@ -75,7 +160,8 @@ class System:
 
     def __init__(self, deployment: Deployment, *, seed: int | None = None, out_dir: str | Path | None = None,
                  realtime: bool = False, bus: Bus | None = None, clock: Clock | None = None,
-                 components: list[str] | None = None, record: bool = True, label: str = "") -> None:
+                 components: list[str] | None = None, record: bool = True, label: str = "",
+                 run_metadata: dict[str, str] | None = None) -> None:
         spec = deployment.spec
         self.deployment = deployment
         self.label = label or spec.name
@@ -85,14 +171,15 @@ class System:
         self.scheduler = Scheduler(self.bus, base_rate_hz=spec.scheduler.base_rate_hz, groups=deployment.groups,
                                    clock=self.clock, seed=self.seed, health_period_s=spec.scheduler.health_period_s,
                                    allow_fault_injection=spec.scheduler.allow_fault_injection)
-        sec = spec.security
-        if sec.require_signed_commands:
-            if not sec.keys_file:
-                raise ValueError(f"{deployment.source}: security.require_signed_commands needs security.keys_file")
-            keys_path = Path(sec.keys_file)
-            if not keys_path.is_absolute() and deployment.source and Path(deployment.source).exists():
-                keys_path = Path(deployment.source).parent / keys_path
-            self.scheduler.command_filter = CommandAuthenticator(load_keys(keys_path))
+        import weakref
+
+        from fsw.console import install_command_security  # opens zenoh for a local console: imported here only
+
+        security = install_command_security(deployment, self.scheduler, single_process=bus is None)
+        self.command_security = security
+        self.authenticator: CommandAuthenticator | None = security.auth if security is not None else None
+        if security is not None:
+            weakref.finalize(self, security.close)
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.recorder: McapRecorder | None = None
         self.probe = MissionProbe()
@@ -106,7 +193,9 @@ class System:
                                          metadata={"deployment": spec.name, "seed": str(self.seed),
                                                    "label": self.label, "deployment_toml": deployment.text,
                                                    "overrides": json.dumps(deployment.overrides),
-                                                   "realtime": str(realtime).lower()})
+                                                   "realtime": str(realtime).lower(), **(run_metadata or {})},
+                                         attachments=run_files(deployment),
+                                         epoch_ns=mission_epoch_ns(realtime, time.time_ns()))
             self.bus.tap(self.recorder.record)
         chosen = set(components) if components is not None else None
         for plan in deployment.plans:
@@ -115,6 +204,9 @@ class System:
             self.scheduler.add(plan.build(), group=plan.group, inputs=plan.inputs, outputs=plan.outputs,
                                restart=plan.restart, factory=plan.build)
         self.wall_time_s = 0.0
+        self.compile_s = 0.0
+        """Seconds spent compiling numba kernels, or loading them from the cache, before the clock started
+        (added by the caller that warms them) and while running (kept out of `wall_time_s`)."""
         self.interrupted = False
         self.signal: signal.Signals | None = None
         self.stopper: StopOnSignal | None = None
@@ -130,15 +222,18 @@ class System:
 
     def run(self, duration_s: float | None = None, *, on_tick: Callable[[int], None] | None = None) -> dict[str, Any]:
         """Run until the duration (default: the deployment's), a stop request, a signal or Ctrl-C; then
-        summarise (call `summary()` again after `close()` for the final recorder counts)."""
+        summarise (call `summary()` again after `close()` for the final recorder counts). Kernels compiled
+        during the run count in `compile_s`, not in `wall_time_s`."""
         duration = self.deployment.spec.duration_s if duration_s is None else duration_s
         start = time.perf_counter()
-        try:
-            self.scheduler.run(duration, on_tick=on_tick)
-        except KeyboardInterrupt:
-            self.interrupted = True
-        finally:
-            self.wall_time_s = time.perf_counter() - start
+        with CompileTimer() as jit:
+            try:
+                self.scheduler.run(duration, on_tick=on_tick)
+            except KeyboardInterrupt:
+                self.interrupted = True
+            finally:
+                self.wall_time_s = max(0.0, time.perf_counter() - start - jit.total_s)
+                self.compile_s += jit.total_s
             if self.stopper is not None:
                 self.stopper.finalising()
                 self.signal = self.stopper.received
@@ -169,6 +264,7 @@ class System:
             "sim_time_s": round(sim_time, 6),
             "wall_time_s": round(self.wall_time_s, 4),
             "realtime_factor": round(sim_time / self.wall_time_s, 2) if self.wall_time_s > 0 else None,
+            "compile_s": round(self.compile_s, 3),
             "stop_reason": sched.stop_reason,
         }
         out.update(self.probe.summary())

@@ -24,6 +24,15 @@ stop: `StopCommanded` (kind `framework_safe_stop`) on `/fsw/stops`, a FATAL `saf
 components that publish motion commands (`/vehicle/locomotion_cmd`) are INHIBITED (no longer stepped)
 until the ground ENABLEs them, so locomotion commands stop and the motor controllers' command watchdog
 stops the wheels.
+
+Commands are verified as they arrive when a `CommandGate` is installed (`use_command_gate`, as a bus tap):
+a forged command never takes queue room, so a flood cannot push out a valid one, which runs within one
+control cycle. Refused ones are answered UNAUTHORISED (as many as the gate keeps answers for) and reported
+as events within the authenticator's budget; every admitted command's outcome is recorded unthrottled
+with who sent it (session, key fingerprint, sequence). The authenticator's counters are published every
+health period on `/tlm/fsw.security`. Fault injection (the test port and `fsw.INJECT_FAULT`) is honoured
+only when the deployment allows it (a test deployment); otherwise it is refused and logged, naming who
+asked.
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import msgspec
 import numpy as np
@@ -62,6 +71,7 @@ from fsw.params import NoParams, ParameterError, Params, update_params
 
 if TYPE_CHECKING:
     from bus.base import Bus
+    from fsw.security import Admission, CommandGate
 
 COMMAND_TOPIC = "/cmd"
 RESPONSE_TOPIC = "/cmd/response"
@@ -69,13 +79,20 @@ HEALTH_TOPIC = "/fsw/health"
 TIMING_TOPIC = "/fsw/timing"
 FAULT_PORT_TOPIC = "/sim/component_faults"
 STOPS_TOPIC = "/fsw/stops"
+SECURITY_TELEMETRY = "fsw.security"
+SECURITY_TOPIC = f"/tlm/{SECURITY_TELEMETRY}"
+"""The command authenticator's counters (SecurityStats.as_telemetry), one TelemetryFrame per health period."""
 MOTION_TOPICS = ("/vehicle/locomotion_cmd",)
 """Topics of motion commands: their publishers are inhibited by a framework safe stop."""
 SAFE_STOP_KIND = "framework_safe_stop"
 """`StopCommanded.kind` of a safe stop the framework commands because a critical component was lost."""
 FRAMEWORK = "fsw"
+MAX_ECHO = 128
+"""Longest piece of a refused command echoed in its response or event (a forgery may carry megabytes)."""
 
 CommandFilter = Callable[[Command], tuple[bool, str]]
+Intake = Callable[[], None]
+"""Called at the start of every tick, before commands are taken (e.g. the local console bridge's inbox)."""
 
 
 class ComponentState(enum.StrEnum):
@@ -171,7 +188,7 @@ class Runner:
     stalled_cycles: int = 0
     """Consecutive cycles of its group in which its step did not return (hang detection)."""
     stats: _Stats = field(default_factory=_Stats)
-    pending: deque[tuple[Command, Any, CommandSpec]] = field(default_factory=deque)
+    pending: deque[tuple[Command, Any, CommandSpec, Admission | None]] = field(default_factory=deque)
 
 
 @dataclass
@@ -224,8 +241,11 @@ class Scheduler:
         self._health_divider = max(1, round(health_period_s * base_rate_hz))
         self._fsw_ctx = self._make_context(FRAMEWORK, NoParams(), {}, {})
         self._cmd_sub = bus.subscribe(COMMAND_TOPIC, depth=64, policy="keep_all", name=FRAMEWORK)
-        self._fault_sub = (bus.subscribe(FAULT_PORT_TOPIC, depth=64, policy="keep_all", name=FRAMEWORK)
-                           if allow_fault_injection else None)
+        self._fault_sub = bus.subscribe(FAULT_PORT_TOPIC, depth=64, policy="keep_all", name=FRAMEWORK)
+        self.command_gate: CommandGate | None = None
+        self.intakes: list[Intake] = []
+        self.fault_injections_refused = 0
+        self._security_tick = -1
         for spec in groups or [RateGroupSpec("default", base_rate_hz)]:
             self.add_group(spec)
 
@@ -310,12 +330,16 @@ class Scheduler:
             self.run_tick()
             if on_tick is not None:
                 on_tick(self.tick)
+        if self.tick > 0 and self._security_tick != self.tick - 1:
+            self._publish_security(self.tick - 1)     # the final counts, so a run's record ends with them
 
     def run_tick(self) -> None:
         """One base tick: commands, then every due rate group in order, then periodic health."""
         self.time_ns = self.tick * self.base_period_ns
         tick_wall_start = time.perf_counter_ns()
         self._fsw_ctx.time_ns = self.time_ns
+        for intake in self.intakes:
+            intake()
         self._take_fault_injections()
         self._dispatch_commands()
         for group in self.groups.values():
@@ -323,6 +347,7 @@ class Scheduler:
                 self._run_group(group, tick_wall_start)
         if self.tick % self._health_divider == self._health_divider - 1:
             self._publish_health()
+            self._publish_security(self.tick)
         self.tick += 1
 
     def _run_group(self, group: RateGroup, tick_wall_start: int) -> None:
@@ -541,22 +566,42 @@ class Scheduler:
     # -- fault injection (test port) -------------------------------------------------------------------
 
     def _take_fault_injections(self) -> None:
-        if self._fault_sub is None:
-            return
         for fault in self._fault_sub.drain():
             runner = self.runners.get(fault.component)
+            if not self.allow_fault_injection:
+                if runner is not None:   # a fault for a component of another part is that part's to judge
+                    self._refuse_fault_injection(fault.component, fault.kind, f"test port ({fault.header.source!r})")
+                continue
             if runner is None:
                 self._fsw_ctx.event(Severity.WARNING_LO, "fault_unknown_component",
                                     f"fault injection for unknown component '{fault.component}' ignored")
                 continue
             runner.injected = fault if fault.active and fault.kind != "clear" else None
 
+    def _refuse_fault_injection(self, component: str, kind: str, sender: str) -> None:
+        """Count and log a fault injection this deployment does not allow (it is not a test deployment)."""
+        self.fault_injections_refused += 1
+        self._fsw_ctx.event(Severity.WARNING_HI, "fault_injection_refused",
+                            f"SECURITY: fault injection ({kind[:32]} into {component[:64]!r}) from {sender} refused: "
+                            f"this deployment is not marked for testing", component=component[:64],
+                            kind=kind[:32], sender=sender, refused=self.fault_injections_refused)
+
     # -- commands --------------------------------------------------------------------------------------
 
-    def _respond(self, cmd: Command, status: CommandStatus, message: str = "") -> None:
+    def use_command_gate(self, gate: CommandGate) -> None:
+        """Verify commands as they arrive (the gate taps the bus) instead of queueing them unverified:
+        from now on each tick executes what the gate admitted and answers what it refused."""
+        self.command_gate = gate
+        self.bus.tap(gate.tap)
+        self.bus.unsubscribe(self._cmd_sub)
+
+    def _respond(self, cmd: Command, status: CommandStatus, message: str = "", who: Admission | None = None) -> None:
         self.bus.publish(RESPONSE_TOPIC, CommandResponse(
             header=Header(seq=cmd.cmd_seq, stamp_ns=self.time_ns, source=FRAMEWORK),
             opcode=cmd.opcode, cmd_seq=cmd.cmd_seq, status=str(status), message=message))
+        if who is not None:
+            self._record_executed(cmd, status, message, who)
+            return
         if status is CommandStatus.UNAUTHORISED:
             self._fsw_ctx.event(Severity.WARNING_HI, "security_command_refused",
                                 f"SECURITY: command {cmd.opcode!r} from session {cmd.session!r} refused: {message}",
@@ -567,9 +612,40 @@ class Scheduler:
                             f"command {cmd.opcode} #{cmd.cmd_seq}: {status}" + (f" ({message})" if message else ""),
                             opcode=cmd.opcode, status=str(status))
 
+    def _record_executed(self, cmd: Command, status: CommandStatus, message: str, who: Admission) -> None:
+        """Every admitted command's outcome, unthrottled (the authenticator's rate limit bounds them), with
+        who sent it: the session, its key's fingerprint and the command's sequence number."""
+        severity = Severity.ACTIVITY_HI if status is CommandStatus.OK else Severity.WARNING_LO
+        detail = f" ({message[:200]})" if message else ""
+        self._fsw_ctx.event_unthrottled(
+            severity, "command_executed",
+            f"command {cmd.opcode} #{cmd.cmd_seq} from session {who.session!r} (key {who.key_fingerprint}, "
+            f"seq {who.seq}): {status}{detail}", opcode=cmd.opcode, cmd_seq=cmd.cmd_seq, status=str(status),
+            session=who.session, key_fingerprint=who.key_fingerprint, seq=who.seq)
+
+    def _refuse_unauthorised(self, cmd: Command, admission: Admission) -> None:
+        """Answer a command the gate refused; an event only when the admission says so (its budget)."""
+        opcode = cmd.opcode[:MAX_ECHO]
+        self.bus.publish(RESPONSE_TOPIC, CommandResponse(
+            header=Header(seq=cmd.cmd_seq, stamp_ns=self.time_ns, source=FRAMEWORK), opcode=opcode,
+            cmd_seq=cmd.cmd_seq, status=str(CommandStatus.UNAUTHORISED), message=admission.message[:MAX_ECHO]))
+        if admission.log_event:
+            session = admission.session[:MAX_ECHO]
+            self._fsw_ctx.event_unthrottled(
+                Severity.WARNING_HI, "security_command_refused",
+                f"SECURITY: command {opcode!r} from session {session!r} refused: {admission.message[:MAX_ECHO]}",
+                opcode=opcode, session=session, reason=admission.reason, seq=admission.seq)
+
     def _dispatch_commands(self) -> None:
-        for cmd in self._cmd_sub.drain():
-            self.dispatch(cmd)
+        if self.command_gate is None:
+            for cmd in self._cmd_sub.drain():
+                self.dispatch(cmd)
+            return
+        admitted, refused = self.command_gate.take()
+        for cmd, admission in admitted:
+            self._route(cmd, admission)
+        for cmd, admission in refused:
+            self._refuse_unauthorised(cmd, admission)
 
     def dispatch(self, cmd: Command) -> None:
         """Validate a command now; queue it for its component's next step or run a framework command."""
@@ -578,40 +654,49 @@ class Scheduler:
             if not ok:
                 self._respond(cmd, CommandStatus.UNAUTHORISED, why)
                 return
+        self._route(cmd, None)
+
+    def _route(self, cmd: Command, who: Admission | None) -> None:
+        """An accepted command: queued for its component's next step, or a framework command run now."""
         target, _, name = cmd.opcode.partition(".")
         if target == FRAMEWORK:
-            self._framework_command(cmd, name)
+            self._framework_command(cmd, name, who)
             return
         runner = self.runners.get(target)
         spec = type(runner.component).commands().get(name) if runner else None
         if runner is None or spec is None:
-            self._respond(cmd, CommandStatus.INVALID_OPCODE, f"no command {cmd.opcode!r}")
+            self._respond(cmd, CommandStatus.INVALID_OPCODE, f"no command {cmd.opcode!r}", who)
             return
         try:
             args = msgspec.convert(cmd.args, spec.args_type, strict=False)
         except msgspec.ValidationError as exc:
-            self._respond(cmd, CommandStatus.VALIDATION_ERROR, str(exc))
+            self._respond(cmd, CommandStatus.VALIDATION_ERROR, str(exc), who)
             return
         if runner.state is not ComponentState.OK:
-            self._respond(cmd, CommandStatus.BUSY, f"component '{target}' is {runner.state}")
+            self._respond(cmd, CommandStatus.BUSY, f"component '{target}' is {runner.state}", who)
             return
-        runner.pending.append((cmd, args, spec))
+        runner.pending.append((cmd, args, spec, who))
 
     def _execute_pending_commands(self, runner: Runner) -> None:
         while runner.pending:
-            cmd, args, spec = runner.pending.popleft()
+            cmd, args, spec, who = runner.pending.popleft()
             try:
                 message = spec.handler(runner.component, runner.ctx, args)
             except CommandBusy as exc:
-                self._respond(cmd, CommandStatus.BUSY, str(exc))
+                self._respond(cmd, CommandStatus.BUSY, str(exc), who)
             except CommandRefused as exc:
-                self._respond(cmd, CommandStatus.VALIDATION_ERROR, str(exc))
+                self._respond(cmd, CommandStatus.VALIDATION_ERROR, str(exc), who)
             except Exception as exc:
-                self._respond(cmd, CommandStatus.EXECUTION_ERROR, f"{type(exc).__name__}: {exc}")
+                self._respond(cmd, CommandStatus.EXECUTION_ERROR, f"{type(exc).__name__}: {exc}", who)
             else:
-                self._respond(cmd, CommandStatus.OK, message or "")
+                self._respond(cmd, CommandStatus.OK, message or "", who)
 
-    def _framework_command(self, cmd: Command, name: str) -> None:
+    def _framework_command(self, cmd: Command, name: str, who: Admission | None = None) -> None:
+        sender = f"session {who.session!r}" if who is not None else f"session {cmd.session[:MAX_ECHO]!r} (unsigned)"
+
+        def inject(args: FaultArgs) -> str:
+            return self._cmd_inject_fault(args, sender)
+
         handlers: dict[str, tuple[type[msgspec.Struct], Callable[[Any], str]]] = {
             "NOOP": (NoArgs, lambda a: "no-op"),
             "SET_PARAM": (SetParamArgs, self._cmd_set_param),
@@ -619,19 +704,20 @@ class Scheduler:
             "RESTART": (ComponentArgs, self._cmd_restart),
             "DISABLE": (ComponentArgs, lambda a: self._cmd_set_state(a, ComponentState.DISABLED)),
             "ENABLE": (ComponentArgs, lambda a: self._cmd_set_state(a, ComponentState.OK)),
+            "INJECT_FAULT": (FaultArgs, inject),
         }
         entry = handlers.get(name)
         if entry is None:
-            self._respond(cmd, CommandStatus.INVALID_OPCODE, f"no command {cmd.opcode!r}")
+            self._respond(cmd, CommandStatus.INVALID_OPCODE, f"no command {cmd.opcode!r}", who)
             return
         args_type, handler = entry
         try:
             args = msgspec.convert(cmd.args, args_type, strict=False)
             message = handler(args)
-        except (msgspec.ValidationError, ParameterError, KeyError) as exc:
-            self._respond(cmd, CommandStatus.VALIDATION_ERROR, str(exc).strip("'\""))
+        except (msgspec.ValidationError, ParameterError, KeyError, CommandRefused) as exc:
+            self._respond(cmd, CommandStatus.VALIDATION_ERROR, str(exc).strip("'\""), who)
             return
-        self._respond(cmd, CommandStatus.OK, message)
+        self._respond(cmd, CommandStatus.OK, message, who)
 
     def _runner(self, name: str) -> Runner:
         runner = self.runners.get(name)
@@ -677,6 +763,19 @@ class Scheduler:
         self.restart_component(args.component, warm=False)
         return f"{args.component} restarted by command (from scratch)"
 
+    def _cmd_inject_fault(self, args: FaultArgs, sender: str) -> str:
+        """Live fault injection (PX4's `failure`): as the test port, only in a test deployment."""
+        if not self.allow_fault_injection:
+            self._refuse_fault_injection(args.component, args.kind, sender)
+            raise CommandRefused("fault injection is refused: this deployment is not marked for testing "
+                                 "(scheduler.test_deployment)")
+        runner = self._runner(args.component)
+        runner.injected = (None if args.kind == "clear" else
+                           ComponentFault(header=Header(stamp_ns=self.time_ns, source=FRAMEWORK),
+                                          component=args.component, kind=args.kind, factor=args.factor))
+        return f"fault {args.kind} injected into {args.component}" if args.kind != "clear" else \
+            f"faults of {args.component} cleared"
+
     def _cmd_set_state(self, args: ComponentArgs, state: ComponentState) -> str:
         runner = self._runner(args.component)
         runner.state = state
@@ -706,6 +805,18 @@ class Scheduler:
             for r in group.runners:
                 r.stats.reset_window()
 
+    def _publish_security(self, tick: int) -> None:
+        """The authenticator's counters (and refused fault injections) as a TelemetryFrame, stamped `tick`."""
+        gate = self.command_gate
+        if gate is None:
+            return
+        self._security_tick = tick
+        values: dict[str, float | int | bool | str] = dict(gate.auth.stats().as_telemetry())
+        values["fault_injections_refused"] = self.fault_injections_refused
+        self.bus.publish(SECURITY_TOPIC, TelemetryFrame(
+            header=Header(seq=tick, stamp_ns=self.time_ns, source=FRAMEWORK), component=SECURITY_TELEMETRY,
+            values=values))
+
     @property
     def total_overruns(self) -> int:
         return sum(g.overruns for g in self.groups.values())
@@ -719,4 +830,12 @@ class SetParamArgs(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 class ComponentArgs(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     component: str
+
+
+class FaultArgs(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """`fsw.INJECT_FAULT`: what the test port carries (crash, hang, slow by `factor`, clear)."""
+
+    component: str
+    kind: Annotated[str, msgspec.Meta(pattern="^(crash|hang|slow|clear)$")]
+    factor: Annotated[float, msgspec.Meta(ge=1.0, le=100.0)] = 2.0
 

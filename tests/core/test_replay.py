@@ -125,7 +125,7 @@ def test_copy_of_file_replays_identically(toy_mcap, tmp_path):
 
     a = [(t, _bytes(m)) for t, _, m in TelemetryFile(toy_mcap).iter_messages()]
     b = [(t, _bytes(m)) for t, _, m in TelemetryFile(copy).iter_messages()]
-    assert a == b and len(a) == 1220
+    assert a == b and len(a) == 1225   # 1220 + 5 frames of /tlm/fsw.security (one per health period)
 
 
 class CountingFile(TelemetryFile):
@@ -147,7 +147,7 @@ def test_each_instant_is_decoded_before_its_first_message_is_published(toy_mcap)
     r.run()
     stamps = [s for s, _ in published]
     last_of_instant = {s: i for i, s in enumerate(stamps)}
-    assert len(published) == 1220 and len(last_of_instant) < 1220
+    assert len(published) == 1225 and len(last_of_instant) < 1225
     assert all(read >= last_of_instant[stamp] + 1 for stamp, read in published)
 
 

@@ -92,7 +92,9 @@ def test_a_missed_goal_exits_1(tmp_path, capsys):
 
 def test_a_component_left_failed_after_its_restarts_exits_1(tmp_path, capsys):
     deployment = tmp_path / "with_counter.toml"
-    deployment.write_text((DEPLOYMENTS_DIR / "sil_open_loop.toml").read_text() + """
+    deployment.write_text((DEPLOYMENTS_DIR / "sil_open_loop.toml").read_text().replace(
+        "health_period_s = 1.0\n", "health_period_s = 1.0\ntest_deployment = true\nallow_fault_injection = true\n", 1)
+        + """
 [[components]]
 name = "counter"
 type = "example.counter"

@@ -261,7 +261,8 @@ def test_a_restored_state_that_fails_again_before_a_good_step_is_dropped() -> No
 def test_fsw_run_with_fdir_crashed_ends_in_a_framework_safe_stop(tmp_path: Path) -> None:
     """`fsw run --scenario flat --duration 20` with a `component_crash` of `fdir` from 0.5 s (no end)."""
     scenario = tmp_path / "fdir_crash.toml"
-    scenario.write_text((REPO / "hil_sim/scenarios/flat.toml").read_text()
+    scenario.write_text((REPO / "hil_sim/scenarios/flat.toml").read_text().replace('deployment = "sil"',
+                                                                                   'deployment = "sil_test"')
                         + '\n[[faults]]\nkind = "component_crash"\ntarget = "fdir"\nstart_s = 0.5\n')
     out = tmp_path / "run"
     main(["run", "--scenario", str(scenario), "--duration", "20", "--out", str(out), "--no-progress"])

@@ -30,8 +30,9 @@ from fsw.telemetry_file import TelemetryFile
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_SECONDS = 20.0
-PER_PROCESS = ("/clock/go", "/clock/done", "/fsw/health", "/fsw/timing")
-"""Topics that exist per process (lock-step clock, each scheduler's health and wall-clock timing)."""
+PER_PROCESS = ("/clock/go", "/clock/done", "/fsw/health", "/fsw/timing", "/tlm/fsw.security")
+"""Topics that exist per process (lock-step clock, each scheduler's health, wall-clock timing and command
+security counters)."""
 MISSION_KEYS = ("sim_time_s", "distance_m", "final_position_error_m", "max_position_error_m", "goal_reached",
                 "goal_distance_m", "outcome", "collisions", "collision_log", "stops", "faults_injected",
                 "faults_detected", "detections", "mode_timeline")
@@ -120,7 +121,10 @@ def test_can_over_multicast_is_refused_on_the_host_network():
 
 def test_the_fault_injection_test_port_is_closed_on_the_hardware_side():
     for name in ("sil_split", "sil_split_can"):
-        dep = deployment_mod.load(DEPLOYMENTS_DIR / f"{name}.toml")
+        shipped = deployment_mod.load(DEPLOYMENTS_DIR / f"{name}.toml")
+        assert not shipped.spec.scheduler.allow_fault_injection  # secure by default: a test variant allows it
+        testing = msgspec.structs.replace(shipped.spec.scheduler, test_deployment=True, allow_fault_injection=True)
+        dep = deployment_mod.validate(msgspec.structs.replace(shipped.spec, scheduler=testing), source=name)
         assert not for_part(dep, "sim").spec.scheduler.allow_fault_injection
         assert for_part(dep, "flight").spec.scheduler.allow_fault_injection
 
@@ -204,11 +208,12 @@ start_s = 1.0
 end_s = 1.5
 """
     path = tmp_path / "crash.toml"
-    path.write_text(scenario)
+    path.write_text(scenario.replace('deployment = "sil"', f'deployment = "{DEPLOYMENTS_DIR / "sil_test.toml"}"'))
     single = run_single(tmp_path / "single", str(path), 3.0)
     assert single["components"]["loc"]["failures"] == 1 and single["components"]["loc"]["restarts"] == 1
-    codes = launch_parts(str(split_file(tmp_path, "sil_split")), tmp_path / "split", scenario=str(path),
-                         duration=3.0, timeout_s=600)
+    split = split_file(tmp_path, "sil_split")  # marked for testing, as sil_test.toml: it injects a fault
+    split.write_text(split.read_text() + "\n[scheduler]\ntest_deployment = true\nallow_fault_injection = true\n")
+    codes = launch_parts(str(split), tmp_path / "split", scenario=str(path), duration=3.0, timeout_s=600)
     assert codes == {"ground": 1, "flight": 0, "sim": 0}, (tmp_path / "split" / "flight.log").read_text()
     assert_same_run(tmp_path / "single", single, tmp_path / "split")
 

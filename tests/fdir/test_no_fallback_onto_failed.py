@@ -159,6 +159,7 @@ def test_choose_navigation_never_picks_a_source_with_an_unusable_component(wante
 def test_a_run_with_a_hang_of_of_never_navigates_of_only(tmp_path: Path):
     base = resolve("default").read_text()
     text = base.split("[[faults]]")[0].replace('name = "default"', 'name = "of_hang"')
+    text = text.replace('deployment = "sil"', 'deployment = "sil_test"')  # faults need a test deployment
     text += '[[faults]]\nid = "of-hang"\nkind = "component_hang"\ntarget = "of"\nstart_s = 2.0\n'
     scenario = tmp_path / "of_hang.toml"
     scenario.write_text(text)

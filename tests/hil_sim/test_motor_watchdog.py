@@ -125,6 +125,7 @@ def test_a_lost_fdir_safe_stops_the_framework_and_the_watchdog_stops_the_wheels(
     """Who watches FDIR, end to end: FDIR crashes for good, the framework inhibits the motion commanders,
     commands stop arriving, and the motor controllers' watchdog stops the rover."""
     text = resolve("default").read_text().split("[[faults]]")[0].replace('name = "default"', 'name = "fdir_lost"')
+    text = text.replace('deployment = "sil"', 'deployment = "sil_test"')  # faults need a test deployment
     text += '[[faults]]\nid = "fdir-crash"\nkind = "component_crash"\ntarget = "fdir"\nstart_s = 1.0\n'
     scenario = tmp_path / "fdir_lost.toml"
     scenario.write_text(text)

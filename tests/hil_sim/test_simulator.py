@@ -164,7 +164,8 @@ def window(i: int) -> tuple[int, int]:
 
 @pytest.fixture(scope="module")
 def fault_run(tmp_path_factory):
-    lines = [SMALL_WORLD.format(name="faults", limit=START + SLOT * len(FAULT_PLAN) + 0.5)]
+    lines = [SMALL_WORLD.format(name="faults", limit=START + SLOT * len(FAULT_PLAN) + 0.5)
+             .replace("[scenario]\n", '[scenario]\ndeployment = "sil_open_loop_test"\n')]  # it injects faults
     for i, (kind, target, params) in enumerate(FAULT_PLAN):
         start = START + SLOT * i
         lines.append(f"[[faults]]\nkind = \"{kind}\"\ntarget = \"{target}\"\nstart_s = {start}\n"
