@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from fsw.cli import main as fsw
+from fsw.provenance import banner
 
 MATRIX = """
 [faults.stereo_camera_failure]
@@ -103,4 +104,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(banner("bench_campaign"))
     main()

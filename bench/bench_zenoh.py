@@ -4,6 +4,11 @@
 - a 1 MB image across processes, one way (round trip minus the small reply's one-way time), median:
   raw zenoh putting bytes (zenoh's own SHM transport optimisation), raw zenoh putting a buffer of its
   shared-memory provider, and our bus (typed `Image`, codec, explicit SHM above 64 KiB; and without);
+- the cost of the split run's authenticated bus (fsw.bus_auth): our bus peer to peer (as before), through
+  a hub (the clock leader's router, the other side a client) without authentication, and through the
+  same hub with zenoh user/password authentication and the shipped ACL (toy_split's, the echo holding
+  the follower `flight`'s credentials, so every sample it sends is checked on ingress): 64 B one-way
+  latency and 1 MB one way as above, and the throughput of a burst of 64 B samples client -> hub;
 - with `--kill N`: how long after a part is killed (SIGKILL) the ground reports it lost, N times, on the
   three-process `toy_split` deployment, beside raw zenoh's own liveliness (a child process holding a
   token, killed; the time until the parent sees the token gone), same zenoh configuration;
@@ -19,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import shutil
 import socket
 import statistics
 import subprocess
@@ -32,13 +38,20 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bus.zenoh_bus import ZenohBus, make_config
+from bus.zenoh_bus import ZenohAuth, ZenohBus, make_config
+from fsw import deployment as deployment_mod
+from fsw.bus_auth import RunInfo, acl_config, create_run, load_run, make_private_dir
 from fsw.examples import Sample
 from fsw.msgs.sensors import Image
 from fsw.provenance import banner
 
 ROUNDS = 2000
 IMAGE_ROUNDS = 200
+BURST = 5000
+BURST_ROUNDS = 5
+RUN_ID = "rbench"
+PING, IMAGE, BURST_TOPIC, PONG = "/counter/count", "/camera/image", "/counter/burst", "/integrator/total"
+"""Topics of toy_split's leader (hw) and of its follower (flight), so the shipped ACL lets the echo answer."""
 IMAGE_BYTES = 1 << 20
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -56,9 +69,27 @@ def echo_raw(port: int) -> None:
     time.sleep(3600)
 
 
-def echo_bus(port: int) -> None:
-    bus = ZenohBus(rover_id="bench", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"])
-    bus.tap(lambda topic, msg: bus.publish("/pong", Sample(value=0.0)) if topic in ("/ping", "/image") else None)
+def echo_bus(port: int, topology: str, run_dir: str) -> None:
+    """The echo side of our bus: a peer (`peer`), or a client of this process's hub, plain (`hub`) or
+    authenticated as toy_split's `flight` (`auth`). Answers a ping or an image with one Sample, a burst
+    request with as many Samples as it asks for."""
+    endpoint = [f"tcp/127.0.0.1:{port}"]
+    if topology == "peer":
+        bus = ZenohBus(rover_id="bench", run_id=RUN_ID, connect=endpoint, listen=["tcp/127.0.0.1:0"])
+    else:
+        creds = load_run(Path(run_dir)).credentials("flight") if topology == "auth" else None
+        bus = ZenohBus(rover_id="bench", run_id=RUN_ID, mode="client", connect=endpoint,
+                       auth=ZenohAuth(creds.user, creds.password) if creds else None, connect_timeout_ms=20_000)
+    reply = Sample(value=0.0)
+
+    def answer(topic: str, msg: object) -> None:
+        if topic in (PING, IMAGE):
+            bus.publish(PONG, reply)
+        elif topic == BURST_TOPIC and isinstance(msg, Sample):
+            for _ in range(int(msg.value)):
+                bus.publish(PONG, reply)
+
+    bus.tap(answer)
     time.sleep(3600)
 
 
@@ -73,6 +104,8 @@ class Link:
         self.sends = sends
         self.close_session = close
         self.rtts: dict[str, list[float]] = {kind: [] for kind in sends}
+        self.rates: list[float] = []
+        self.burst: Callable[[], None] | None = None
 
     def measure(self, kind: str, rounds: int) -> None:
         send = self.sends[kind]
@@ -95,6 +128,17 @@ class Link:
                 self.rtts = {kind: [] for kind in self.sends}
                 return
         raise RuntimeError(f"{self.name}: echo process did not answer within 20 s")
+
+    def measure_burst(self) -> None:
+        """Messages per second of one burst of BURST samples from the echo to this process."""
+        if self.burst is None:
+            return
+        self.got.clear()
+        t0 = time.perf_counter()
+        self.burst()
+        if not self.got.wait(30.0):
+            raise RuntimeError(f"{self.name}: burst of {BURST} did not arrive")
+        self.rates.append(BURST / (time.perf_counter() - t0))
 
     def median(self, kind: str) -> float:
         return statistics.median(self.rtts[kind])
@@ -126,29 +170,70 @@ def raw_link() -> Link:
                                           "image_shm": put_shm}, session.close)
 
 
-def bus_link(shm_threshold: int) -> Link:
-    """Our bus: a 64 B `Sample`, a 1 MB `Image`."""
+def bus_link(shm_threshold: int, topology: str = "peer") -> Link:
+    """Our bus: a 64 B `Sample`, a 1 MB `Image`, a burst of 64 B Samples back; `topology` peer, hub or auth
+    (this process is then the hub: a router, with toy_split's ACL and a fresh run's dictionary for auth)."""
     port = free_port()
-    bus = ZenohBus(rover_id="bench", listen=[f"tcp/127.0.0.1:{port}"], shm_threshold_bytes=shm_threshold)
+    listen = [f"tcp/127.0.0.1:{port}"]
+    run: RunInfo | None = None
+    if topology == "peer":
+        bus = ZenohBus(rover_id="bench", run_id=RUN_ID, listen=listen, shm_threshold_bytes=shm_threshold)
+    else:
+        auth = None
+        if topology == "auth":
+            run = create_run(make_private_dir(), ["hw", "flight", "ground"], rover_id="bench")
+            dep = deployment_mod.load(ROOT / "fsw" / "deployments" / "toy_split.toml")
+            creds = run.credentials("hw")
+            auth = ZenohAuth(creds.user, creds.password, dictionary_file=str(run.dictionary_file),
+                             access_control=acl_config(dep, f"rover/bench/{RUN_ID}", "hw"))
+        bus = ZenohBus(rover_id="bench", run_id=RUN_ID, mode="router", listen=listen, connect=[], auth=auth,
+                       shm_threshold_bytes=shm_threshold)
     got = threading.Event()
-    bus.tap(lambda topic, msg: got.set() if topic == "/pong" else None)
-    child = subprocess.Popen([sys.executable, __file__, "echo-bus", str(port)], cwd=ROOT)
+    expected = [1]
+    seen = [0]
+
+    def on_pong(topic: str, msg: object) -> None:
+        if topic == PONG:
+            seen[0] += 1
+            if seen[0] >= expected[0]:
+                got.set()
+
+    def send(topic: str, msg: object, count: int = 1) -> Callable[[], None]:
+        def go() -> None:
+            seen[0], expected[0] = 0, count
+            bus.publish(topic, msg)
+        return go
+
+    bus.tap(on_pong)
+    child = subprocess.Popen([sys.executable, __file__, "echo-bus", str(port), topology,
+                              str(run.directory) if run else ""], cwd=ROOT)
     small = Sample(value=1.0)
     image = Image(width=1024, height=1024, data=np.zeros((1024, 1024), np.uint8))
-    return Link("our bus", child, got, {"small": lambda: bus.publish("/ping", small),
-                                        "image": lambda: bus.publish("/image", image)}, bus.close)
+
+    def close() -> None:
+        bus.close()
+        if run is not None:
+            shutil.rmtree(run.directory, ignore_errors=True)
+
+    link = Link(f"our bus ({topology})", child, got, {"small": send(PING, small), "image": send(IMAGE, image)},
+                close)
+    link.burst = send(BURST_TOPIC, Sample(value=float(BURST)), BURST)
+    return link
 
 
 def measure_latencies(blocks: int = 10) -> dict[str, float]:
     """One-way times, median over `blocks` interleaved blocks of each link (load drifts hit all alike)."""
-    links = {"raw": raw_link(), "ours": bus_link(64 << 10), "ours_no_shm": bus_link(1 << 40)}
+    links = {"raw": raw_link(), "ours": bus_link(64 << 10), "ours_no_shm": bus_link(1 << 40),
+             "hub": bus_link(64 << 10, "hub"), "auth": bus_link(64 << 10, "auth")}
     try:
         for link in links.values():
             link.warm_up()
-        for _ in range(blocks):
+        for block in range(blocks):
             for link in links.values():
                 for kind in link.sends:
                     link.measure(kind, ROUNDS // blocks if kind == "small" else IMAGE_ROUNDS // blocks)
+                if block < BURST_ROUNDS:
+                    link.measure_burst()
     finally:
         for link in links.values():
             link.close()
@@ -159,6 +244,8 @@ def measure_latencies(blocks: int = 10) -> dict[str, float]:
         for kind in link.sends:
             if kind != "small":
                 out[f"{name}_{kind}"] = link.median(kind) - small
+        if link.rates:
+            out[f"{name}_rate"] = statistics.median(link.rates)
     return out
 
 
@@ -286,6 +373,12 @@ def main() -> None:
           f"{t['raw_image_shm'] * 1e3:.2f} ms; our bus Image {t['ours_image'] * 1e3:.2f} ms with SHM buffers "
           f"(ratio {t['ours_image'] / t['raw_image']:.2f} vs raw bytes, {t['ours_image'] / t['raw_image_shm']:.2f} "
           f"vs raw SHM), {t['ours_no_shm_image'] * 1e3:.2f} ms without (target <= 1 ms)")
+    print(f"authenticated bus (median): 64 B one-way peer-to-peer {t['ours_small'] * 1e6:.0f} us, via hub "
+          f"{t['hub_small'] * 1e6:.0f} us, via hub with usrpwd+ACL {t['auth_small'] * 1e6:.0f} us (ratio to hub "
+          f"{t['auth_small'] / t['hub_small']:.2f}, to peer {t['auth_small'] / t['ours_small']:.2f}); 1 MB one-way "
+          f"{t['ours_image'] * 1e3:.2f} / {t['hub_image'] * 1e3:.2f} / {t['auth_image'] * 1e3:.2f} ms; burst of "
+          f"{BURST} x 64 B client->hub {t['ours_rate']:.0f} / {t['hub_rate']:.0f} / {t['auth_rate']:.0f} msg/s "
+          f"(auth/hub {t['auth_rate'] / t['hub_rate']:.2f})")
     if args.kill > 0:
         bench_kill(args.kill)
     if args.sil > 0:
@@ -295,8 +388,8 @@ def main() -> None:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "echo-raw":
         echo_raw(int(sys.argv[2]))
-    elif len(sys.argv) == 3 and sys.argv[1] == "echo-bus":
-        echo_bus(int(sys.argv[2]))
+    elif len(sys.argv) == 5 and sys.argv[1] == "echo-bus":
+        echo_bus(int(sys.argv[2]), sys.argv[3], sys.argv[4])
     elif len(sys.argv) == 3 and sys.argv[1] == "alive-raw":
         alive_raw(int(sys.argv[2]))
     else:

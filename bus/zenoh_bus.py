@@ -1,14 +1,17 @@
 """Zenoh backend: the same bus across processes and hosts (eclipse-zenoh 1.x).
 
-Keys are `rover/<id>/<topic>`. Safe defaults: peer mode, listening on loopback only, multicast scouting
-off (a zenoh peer otherwise listens on every interface and announces itself); peers find each other by
-`connect` endpoints and gossip. Payloads of `shm_threshold_bytes` or more (images) are written straight
-into a zenoh shared-memory buffer, so a peer on the same host maps them instead of receiving a copy over
-TCP (zenoh falls back to the network for peers elsewhere). Local subscribers are served in-process
-without copying; remote samples are decoded once (MessagePack + the type named in the attachment) and
-handed to the subscriptions of their topic and to every tap; a malformed sample (bad payload, nesting
-beyond the codec's depth limit, a crafted array header, an unknown type, a bad attachment) is counted in
-`decode_errors` and dropped — it never takes the receiver down.
+Keys are `rover/<id>/<topic>`, or `rover/<id>/<run id>/<topic>` for a run's own session. Safe defaults: peer
+mode, listening on loopback only, multicast scouting off (a zenoh peer otherwise listens on every interface
+and announces itself); peers find each other by `connect` endpoints and gossip. With `auth` (ZenohAuth) a
+session authenticates by zenoh's user/password and, as the hub others connect to, accepts only the users of
+its dictionary and filters what they send by its access control list (fsw.bus_auth builds both for a split
+run). Payloads of `shm_threshold_bytes` or more (images) are written straight into a zenoh shared-memory
+buffer, so a peer on the same host maps them instead of receiving a copy over TCP (zenoh falls back to the
+network for peers elsewhere). Local subscribers are served in-process without copying; remote samples are
+decoded once (MessagePack + the type named in the attachment) and handed to the subscriptions of their topic
+and to every tap; a malformed sample (bad payload, nesting beyond the codec's depth limit, a crafted array
+header, an unknown type, a bad attachment) is counted in `decode_errors` and dropped — it never takes the
+receiver down.
 
 For lock-step across processes (fsw.lockstep) the bus counts messages sent per topic and received per
 (sender, topic), tells listeners when remote samples arrive, and can hold remote samples of chosen
@@ -20,6 +23,7 @@ from __future__ import annotations
 import json
 import threading
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -32,10 +36,26 @@ ALIVE_PREFIX = "@alive"
 DEFAULT_SHM_THRESHOLD = 64 << 10
 
 
+@dataclass(frozen=True)
+class ZenohAuth:
+    """Zenoh's user/password authentication (`transport/auth/usrpwd`) and, for the session others connect
+    to, the dictionary of accepted users and its access control list (`access_control`)."""
+
+    user: str
+    password: str
+    dictionary_file: str = ""
+    access_control: dict[str, Any] | None = None
+
+
 def make_config(*, mode: str = "peer", listen: list[str] | None = None, connect: list[str] | None = None,
                 multicast_scouting: bool = False, lease_ms: int = 1000, shm: bool = True,
-                shm_pool_bytes: int = 16 << 20) -> zenoh.Config:
-    """A zenoh config with this project's safe defaults (values are JSON5 strings)."""
+                shm_pool_bytes: int = 16 << 20, auth: ZenohAuth | None = None,
+                connect_timeout_ms: int | None = None) -> zenoh.Config:
+    """A zenoh config with this project's safe defaults (values are JSON5 strings).
+
+    With `auth`, the session authenticates as `auth.user` to the sessions it connects to and, given a
+    dictionary file, accepts only the users listed there and applies `auth.access_control` to them.
+    """
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode must be peer, client or router, got {mode!r}")
     if lease_ms < 100 or lease_ms > 1000:
@@ -51,6 +71,15 @@ def make_config(*, mode: str = "peer", listen: list[str] | None = None, connect:
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(shm))
     if shm:
         conf.insert_json5("transport/shared_memory/transport_optimization/pool_size", str(shm_pool_bytes))
+    if connect_timeout_ms is not None:
+        conf.insert_json5("connect/timeout_ms", str(connect_timeout_ms))
+    if auth is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(auth.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(auth.password))
+        if auth.dictionary_file:
+            conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(auth.dictionary_file))
+        if auth.access_control is not None:
+            conf.insert_json5("access_control", json.dumps(auth.access_control))
     return conf
 
 
@@ -96,21 +125,30 @@ class ShmWriter:
 
 
 class ZenohBus(Bus):
-    """A bus whose topics are zenoh keys under `rover/<rover_id>/`."""
+    """A bus whose topics are zenoh keys under `rover/<rover_id>/` (`rover/<rover_id>/<run_id>/` in a run).
+
+    `build` names the code this process runs; it rides in the liveliness token, and a peer whose token
+    names another build is reported to `on_build_mismatch(node, build)` instead of coming up.
+    """
 
     def __init__(self, *, rover_id: str = "rover0", mode: str = "peer", listen: list[str] | None = None,
                  connect: list[str] | None = None, multicast_scouting: bool = False, lease_ms: int = 1000,
                  shm: bool = True, shm_pool_bytes: int = 16 << 20,
                  shm_threshold_bytes: int = DEFAULT_SHM_THRESHOLD, tap_remote: bool = True, node: str = "",
-                 announce_now: bool = True) -> None:
+                 announce_now: bool = True, run_id: str = "", auth: ZenohAuth | None = None,
+                 connect_timeout_ms: int | None = None, build: str = "") -> None:
         super().__init__()
         if shm_threshold_bytes < 1:
             raise ValueError(f"zenoh shm_threshold_bytes must be >= 1, got {shm_threshold_bytes}")
         self.rover_id = rover_id
-        self.prefix = f"rover/{rover_id}"
+        self.run_id = run_id
+        self.prefix = f"rover/{rover_id}/{run_id}" if run_id else f"rover/{rover_id}"
+        self.build = build
+        self.on_build_mismatch: Callable[[str, str], None] | None = None
         self.session = zenoh.open(make_config(mode=mode, listen=listen, connect=connect,
                                               multicast_scouting=multicast_scouting, lease_ms=lease_ms, shm=shm,
-                                              shm_pool_bytes=shm_pool_bytes))
+                                              shm_pool_bytes=shm_pool_bytes, auth=auth,
+                                              connect_timeout_ms=connect_timeout_ms))
         self.shm = ShmWriter(shm_pool_bytes) if shm else None
         self.shm_threshold_bytes = shm_threshold_bytes
         self.tap_remote = tap_remote
@@ -141,7 +179,8 @@ class ZenohBus(Bus):
         Declare it after the subscriptions, so a peer that sees the token also knows them.
         """
         if self._token is None:
-            self._token = self.session.liveliness().declare_token(f"{self.prefix}/{ALIVE_PREFIX}/{node}")
+            suffix = f"/{self.build}" if self.build else ""
+            self._token = self.session.liveliness().declare_token(f"{self.prefix}/{ALIVE_PREFIX}/{node}{suffix}")
 
     def key(self, topic: str) -> str:
         return self.prefix + topic
@@ -279,8 +318,13 @@ class ZenohBus(Bus):
         prefix = f"{self.prefix}/{ALIVE_PREFIX}/"
 
         def handle(sample: zenoh.Sample) -> None:
-            node = str(sample.key_expr)[len(prefix):]
-            on_change(node, sample.kind == zenoh.SampleKind.PUT)
+            node, _, build = str(sample.key_expr)[len(prefix):].partition("/")
+            up = sample.kind == zenoh.SampleKind.PUT
+            if up and self.build and build != self.build:
+                if self.on_build_mismatch is not None:
+                    self.on_build_mismatch(node, build or "an unnamed build")
+                return
+            on_change(node, up)
 
         return self.session.liveliness().declare_subscriber(f"{prefix}**", handle, history=True)
 

@@ -206,7 +206,23 @@ def _check_scenario_deployment(path: Path) -> None:
         dep = deployment_mod.load(prepared.deployment_path, overrides=prepared.overrides)
     except deployment_mod.DeploymentError as exc:
         raise UsageError(f"{path}: with this scenario's parameters: {exc}") from exc
+    check_fault_injection_allowed(path, [(f.id, f.kind) for f in prepared.scenario.faults], dep)
     _check_split(prepared.deployment_path, dep)
+
+
+FLIGHT_COMPONENT_FAULTS = ("component_crash", "component_hang", "cpu_overload")
+"""Scenario fault kinds that reach flight components through the scheduler's test port."""
+
+
+def check_fault_injection_allowed(where: Path | str, faults: Sequence[tuple[str, str]],
+                                  dep: deployment_mod.Deployment) -> None:
+    """A scenario that injects faults into flight components needs a deployment that accepts them (one
+    marked for testing): elsewhere the scheduler refuses them, and the run would test nothing."""
+    injected = [fault_id for fault_id, kind in faults if kind in FLIGHT_COMPONENT_FAULTS]
+    if injected and not dep.spec.scheduler.allow_fault_injection:
+        raise UsageError(f"{where}: faults {', '.join(injected)} inject into flight components, but deployment "
+                         f"{dep.spec.name!r} refuses fault injection (use a test deployment, e.g. "
+                         f"deployment = \"{dep.spec.name}_test\" where one exists)")
 
 
 def _check_split(path: Path, dep: deployment_mod.Deployment) -> None:

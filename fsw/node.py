@@ -12,6 +12,14 @@ exists inside one process), only between the clock leader and one follower, and 
 namespace with nothing but loopback: their frames are then counted and released in lock-step
 (fsw.lockstep.CanLedger).
 
+The bus between the parts is authenticated (fsw.bus_auth): each run has a private run directory with a
+run id (in every key expression), a free 127.0.0.1 port for the clock leader's hub (a zenoh router that
+alone listens, checks user/password and applies the run's ACL) and one credential per part; the other
+parts are zenoh clients of the hub. `--all` makes the run directory and passes it (`--run DIR`); a part
+started alone joins its deployment's default run (`--endpoint` overrides the hub's address). Parts
+announce their build (package version + commit) in their liveliness token and refuse a peer that runs
+another (exit 2).
+
 `python -m fsw.node --deployment FILE [--scenario S] [--duration D] --out DIR [--netns]` starts every
 part in its own `fsw node` process (`--netns`: all inside a new network namespace with only loopback
 and a multicast route on it) and waits for them (`launch_parts`).
@@ -32,6 +40,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
+import shutil
 import signal
 import socket
 import subprocess
@@ -44,10 +53,23 @@ from typing import Any
 
 import can
 import msgspec
+import zenoh
 
 from bus.can.gateway import CanGateway, CanGatewayParams
-from bus.zenoh_bus import ZenohBus
+from bus.zenoh_bus import ZenohAuth, ZenohBus
 from fsw import deployment as deployment_mod
+from fsw.bus_auth import (
+    RunDirError,
+    RunInfo,
+    acl_config,
+    build_tag,
+    bus_rover_id,
+    create_run,
+    join_default_run,
+    leave_default_run,
+    load_run,
+    make_private_dir,
+)
 from fsw.cli import EXIT_FAILED, EXIT_OK, UsageError, check_at_least, check_duration, resolve_deployment
 from fsw.context import EVENTS_TOPIC
 from fsw.deployment import Deployment
@@ -81,20 +103,59 @@ def load_for_node(args: argparse.Namespace) -> tuple[Deployment, str, int, float
         duration if duration is not None else dep.spec.duration_s)
 
 
-def make_bus(dep: Deployment, part: str) -> ZenohBus:
-    """The part's zenoh session: the leader listens on the deployment's endpoint, the others connect.
+CLIENT_CONNECT_TIMEOUT_MS = 60_000
+"""How long a part waits for the clock leader's hub to accept it before it gives up."""
+
+
+def make_bus(dep: Deployment, part: str, run: RunInfo) -> ZenohBus:
+    """The part's zenoh session in run `run`: the clock leader's is the run's router (it alone listens, on
+    the run's endpoint, and authenticates and filters the others by fsw.bus_auth's ACL); the others are
+    clients of it, authenticated by their own credentials, listening nowhere.
 
     Only a recording or passive part is sent every topic; a stepping part receives the topics it
     subscribes to (its summary covers what it sees, the ground's is the run's).
     """
     opts = dict(dep.spec.bus.options)
-    endpoint = opts.pop("endpoint", "tcp/127.0.0.1:7447")
+    opts.pop("endpoint", None)
+    opts.pop("rover_id", None)
     leader = next((p.name for p in dep.spec.parts if p.clock_leader), "")
-    listen = [endpoint] if part == leader else ["tcp/127.0.0.1:0"]
-    connect = [] if part == leader else [endpoint]
+    creds = run.credentials(part)
     entry = dep.part(part)
     tap_remote = entry.record or not entry.components
-    return ZenohBus(listen=listen, connect=connect, node=part, announce_now=False, tap_remote=tap_remote, **opts)
+    common: dict[str, Any] = {"rover_id": run.rover_id, "run_id": run.run_id, "node": part, "announce_now": False,
+                              "tap_remote": tap_remote, "build": build_tag(), **opts}
+    if part == leader:
+        auth = ZenohAuth(creds.user, creds.password, dictionary_file=str(run.dictionary_file),
+                         access_control=acl_config(dep, run.prefix, leader))
+        try:
+            return ZenohBus(mode="router", listen=[run.endpoint], connect=[], auth=auth, **common)
+        except zenoh.ZError as exc:
+            raise UsageError(f"part {part}: cannot open the run's hub on {run.endpoint} (port taken? pass "
+                             f"--endpoint): {exc}") from exc
+    try:
+        return ZenohBus(mode="client", connect=[run.endpoint], auth=ZenohAuth(creds.user, creds.password),
+                        connect_timeout_ms=CLIENT_CONNECT_TIMEOUT_MS, **common)
+    except zenoh.ZError as exc:
+        raise UsageError(f"part {part}: the clock leader's hub at {run.endpoint} did not accept this part within "
+                         f"{CLIENT_CONNECT_TIMEOUT_MS // 1000} s (not started, or other credentials): {exc}") from exc
+
+
+def run_of(dep: Deployment, part: str, args: argparse.Namespace) -> RunInfo:
+    """The run this part joins: `--run DIR` (as `fsw node --all` passes it), else the deployment's default
+    run (fsw.bus_auth.join_default_run); `--endpoint` overrides the run's endpoint."""
+    run_dir = getattr(args, "run", None)
+    try:
+        run = load_run(Path(run_dir)) if run_dir else join_default_run(dep, part)
+    except RunDirError as exc:
+        raise UsageError(str(exc)) from exc
+    if run.build != build_tag():
+        raise UsageError(f"part {part}: the run in {run.directory} was made by rover-fsw {run.build}, this part "
+                         f"runs {build_tag()}; every part of a run must run the same version and commit")
+    if set(run.parts) != {p.name for p in dep.spec.parts} or run.rover_id != bus_rover_id(dep):
+        raise UsageError(f"part {part}: the run in {run.directory} is of parts {', '.join(run.parts)} on rover "
+                         f"{run.rover_id}, not of {dep.source}")
+    endpoint = getattr(args, "endpoint", None)
+    return dataclasses.replace(run, endpoint=endpoint) if endpoint else run
 
 
 def can_channel_key(p: CanGatewayParams) -> str:
@@ -205,8 +266,18 @@ class PeerWatch:
         self.alive: set[str] = set()
         self.lost: list[tuple[str, float]] = []
         self._clock = clock
+        self.mismatched: list[tuple[str, str]] = []
         self._cond = threading.Condition()
+        if isinstance(bus, ZenohBus):
+            bus.on_build_mismatch = self._mismatch
         self._sub = bus.watch_liveliness(self._changed)
+
+    def _mismatch(self, node: str, build: str) -> None:
+        """A peer runs other code: record it (the part refuses to run) and wake the waiting part."""
+        with self._cond:
+            self.mismatched.append((node, build))
+            print(f"node '{node}' runs build {build}, this part runs {build_tag()}", flush=True)
+            self._cond.notify_all()
 
     def _changed(self, node: str, up: bool) -> None:
         if node == self.own:
@@ -224,17 +295,38 @@ class PeerWatch:
 
     def wait_for_all(self, timeout_s: float) -> bool:
         with self._cond:
-            return self._cond.wait_for(lambda: self.expected <= self.alive, timeout=timeout_s)
+            return self._cond.wait_for(lambda: self.expected <= self.alive or bool(self.mismatched),
+                                       timeout=timeout_s) and not self.mismatched
 
 
 def wait_for_peers(name: str, watch: PeerWatch, timeout_s: float = 30.0) -> bool:
-    """Wait until every other part's liveliness token is up, and say so (or who is missing)."""
-    if watch.wait_for_all(timeout_s=timeout_s):
+    """Wait until every other part's liveliness token is up, and say so (or who is missing).
+
+    Raises UsageError when a peer runs another build (package version and commit): parts of one run
+    must run the same code, or the split would not give what one process gives."""
+    ok = watch.wait_for_all(timeout_s=timeout_s)
+    if watch.mismatched:
+        node, build = watch.mismatched[0]
+        raise UsageError(f"part {name}: part '{node}' runs rover-fsw {build}, this part runs {build_tag()}; "
+                         f"every part of a run must run the same version and commit")
+    if ok:
         print(f"part {name}: peers up: {', '.join(sorted(watch.expected))}", flush=True)
         return True
     missing = ", ".join(sorted(watch.expected - watch.alive))
     print(f"part {name}: peers did not come up within {timeout_s:g} s: {missing}", flush=True)
     return False
+
+
+def peers_up(name: str, watch: PeerWatch, close: Any) -> bool:
+    """`wait_for_peers`, calling `close()` when the part will not run (peers missing or another build)."""
+    try:
+        up = wait_for_peers(name, watch)
+    except UsageError:
+        close()
+        raise
+    if not up:
+        close()
+    return up
 
 
 def main(args: argparse.Namespace) -> int:
@@ -245,7 +337,18 @@ def main(args: argparse.Namespace) -> int:
     dep, label, seed, duration = load_for_node(args)
     part = dep.part(args.part)
     ledgers = install_can_ledgers(dep, part.name)
-    bus = make_bus(dep, part.name)
+    run = run_of(dep, part.name, args)
+    try:
+        return _run_part(args, dep, part.name, run, ledgers, label, seed, duration)
+    finally:
+        if not getattr(args, "run", None):
+            leave_default_run(dep, part.name)
+
+
+def _run_part(args: argparse.Namespace, dep: Deployment, name: str, run: RunInfo, ledgers: list[CanLedger],
+              label: str, seed: int, duration: float) -> int:
+    part = dep.part(name)
+    bus = make_bus(dep, part.name, run)
     others = {p.name for p in dep.spec.parts if p.name != part.name}
     watch = PeerWatch(bus, others, own=part.name)
     out = Path(args.out) if args.out else None
@@ -268,8 +371,7 @@ def main(args: argparse.Namespace) -> int:
     peers_stepping = set(stepping) - {part.name}
     watch.on_lost.append(lambda node: clock.abort(f"part '{node}' lost") if node in peers_stepping else None)
     bus.announce(part.name)
-    if not wait_for_peers(part.name, watch):
-        bus.close()
+    if not peers_up(part.name, watch, bus.close):
         return EXIT_FAILED
     time.sleep(SETTLE_S)
     run_errors: list[str] = []
@@ -362,8 +464,7 @@ def _ground(dep: Deployment, name: str, bus: ZenohBus, watch: PeerWatch, out: Pa
     clock = ClockWatch(leader, {p.name for p in dep.spec.parts if p.components and p.name != leader})
     bus.tap(clock.record)
     bus.announce(name)
-    if not wait_for_peers(name, watch):
-        system.close()
+    if not peers_up(name, watch, system.close):
         return EXIT_FAILED
     signalled: list[float] = []
     with StopOnSignal(lambda why: signalled.append(time.monotonic())) as stopper:
@@ -416,6 +517,18 @@ def launch_parts(deployment: str, out: Path, *, scenario: str | None = None, see
     dep = deployment_mod.load(resolve_deployment(deployment))
     order = sorted(dep.spec.parts, key=lambda p: (bool(p.components), p.clock_leader))
     out.mkdir(parents=True, exist_ok=True)
+    run_dir = make_private_dir()
+    try:
+        run = create_run(run_dir, [p.name for p in dep.spec.parts], rover_id=bus_rover_id(dep))
+        print(f"run {run.run_id}: hub {run.endpoint}, credentials in {run_dir}", flush=True)
+        return _launch_in_run(deployment, out, order, run, scenario=scenario, seed=seed, duration=duration,
+                              timeout_s=timeout_s)
+    finally:
+        shutil.rmtree(run_dir, ignore_errors=True)
+
+
+def _launch_in_run(deployment: str, out: Path, order: list[Any], run: RunInfo, *, scenario: str | None,
+                   seed: int | None, duration: float | None, timeout_s: float) -> dict[str, int]:
     extra = [*(["--scenario", scenario] if scenario else []), *(["--seed", str(seed)] if seed is not None else []),
              *(["--duration", str(duration)] if duration is not None else [])]
     procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -423,7 +536,8 @@ def launch_parts(deployment: str, out: Path, *, scenario: str | None = None, see
         log = (out / f"{part.name}.log").open("wb")
         procs[part.name] = subprocess.Popen(
             [sys.executable, "-m", "fsw.cli", "node", "--deployment", str(resolve_deployment(deployment)),
-             "--part", part.name, "--out", str(out / part.name), *extra], stdout=log, stderr=subprocess.STDOUT)
+             "--part", part.name, "--run", str(run.directory), "--out", str(out / part.name), *extra],
+            stdout=log, stderr=subprocess.STDOUT)
         log.close()
     deadline = time.monotonic() + timeout_s
     codes: dict[str, int] = {}
@@ -471,11 +585,12 @@ class forward_signals:  # noqa: N801 (used as a context manager, like contextlib
 def _launch_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m fsw.node",
                                      description="run every part of a split deployment, one process each")
-    parser.add_argument("--deployment", required=True)
-    parser.add_argument("--out", required=True)
-    parser.add_argument("--scenario", default=None)
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--duration", type=float, default=None)
+    parser.add_argument("--deployment", required=True, help="the split deployment: a name or TOML file")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory (each part writes DIR/<part>)")
+    parser.add_argument("--scenario", default=None, help="run this scenario on the deployment: a name or TOML file")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's or deployment's)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="override the time limit (simulated seconds)")
     parser.add_argument("--netns", action="store_true",
                         help="run in a new network namespace with only loopback (for CAN over udp_multicast)")
     return launch_all(parser.parse_args(argv))

@@ -39,7 +39,15 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fsw import deployment as deployment_mod
-from fsw.cli import UsageError, _parse_set, check_at_least, check_duration, resolve_deployment, resolve_scenario
+from fsw.cli import (
+    UsageError,
+    _parse_set,
+    check_at_least,
+    check_duration,
+    check_fault_injection_allowed,
+    resolve_deployment,
+    resolve_scenario,
+)
 from fsw.runtime import CompileTimer, System, write_summary_or_say_why
 from fsw.verdict import run_verdict
 
@@ -127,6 +135,8 @@ def plan_from_options(args: argparse.Namespace) -> RunPlan:
         for comp, values in overrides.items():
             prepared.overrides.setdefault(comp, {}).update(values)
         dep = deployment_mod.load(prepared.deployment_path, overrides=prepared.overrides)
+        check_fault_injection_allowed(prepared.scenario.path, [(f.id, f.kind) for f in prepared.scenario.faults],
+                                      dep)
         label = prepared.name
         seed = prepared.seed
         duration = args.duration if args.duration is not None else prepared.time_limit_s

@@ -244,3 +244,18 @@ def test_fsw_check_of_a_scenario_loads_its_deployment_with_the_scenario_paramete
     (tmp_path / "bad_sil.toml").write_text(sil_with(IMU_TO_LOC, 'from = "/vehicle/imuu"\nto = "loc.imu"'))
     code, err = check(capsys, scenario)
     assert code == cli.EXIT_BAD_INPUT and "with this scenario's parameters" in err and "/vehicle/imuu" in err
+
+
+def test_a_scenario_injecting_into_flight_components_needs_a_test_deployment(tmp_path):
+    """`fsw check` refuses what the scheduler would silently refuse at run time: a component fault in a
+    scenario whose deployment does not accept fault injection."""
+    flat = (Path(__file__).resolve().parents[2] / "hil_sim/scenarios/flat.toml").read_text()
+    fault = '\n[[faults]]\nkind = "component_crash"\ntarget = "loc"\nstart_s = 3.0\nid = "loc-crash"\n'
+    refused = tmp_path / "refused.toml"
+    refused.write_text(flat + fault)
+    accepted = tmp_path / "accepted.toml"
+    accepted.write_text(flat.replace('deployment = "sil"', 'deployment = "sil_test"') + fault)
+    assert cli.main(["check", str(refused)]) == 2
+    assert cli.main(["check", str(accepted)]) == 0
+    assert cli.main(["run", "--scenario", str(refused), "--duration", "1", "--out", str(tmp_path / "r"),
+                 "--no-progress"]) == 2

@@ -177,9 +177,12 @@ def test_flat_scenario_with_loc_crashed_mid_drive_ends_as_close_as_without(tmp_p
     as before, the error was the distance driven (106 %)."""
     flat = (REPO / "hil_sim/scenarios/flat.toml").read_text()
     crash = tmp_path / "loc_crash.toml"
+    flat = flat.replace('deployment = "sil"', 'deployment = "sil_test"')
     crash.write_text(flat + '\n[[faults]]\nkind = "component_crash"\ntarget = "loc"\nstart_s = 3.0\nend_s = 3.5\n')
     summaries = {}
-    for name, scenario in (("nominal", REPO / "hil_sim/scenarios/flat.toml"), ("crash", crash)):
+    nominal_file = tmp_path / "flat_test.toml"
+    nominal_file.write_text(flat)
+    for name, scenario in (("nominal", nominal_file), ("crash", crash)):
         main(["run", "--scenario", str(scenario), "--duration", "8", "--out", str(tmp_path / name), "--no-progress"])
         summaries[name] = json.loads((tmp_path / name / "summary.json").read_text())
     nominal, crashed = summaries["nominal"], summaries["crash"]
