@@ -30,6 +30,13 @@ scale after repeated VO rejections. Target: <= 2 % with OF-only VO.
 Run: ``.venv/bin/python bench/bench_vo_drive.py`` (``--seeds 5 11 23``, ``--frame-rate 1.0``,
 ``--relief-scale 1.0``: monocular VO fits the local ground slope, but its drift still grows with the
 relief; ``--no-fused`` skips the fused traverses).
+
+In the running stack (``--runs DIR [DIR ...]``: folders written by ``fsw run``, e.g. of the scenario
+long_stop_and_go with ``--set guidance.step_length_m=0.5`` or its 1 m default): every /vo/motion of the
+recording against the true left-camera motion between its two frames (from /truth/pose), by true step
+(at rest, SIL's < 0.35 m, 0.5 m, 1 m, 2 m bands). Converged = ok and translation error below 2 cm + 3 %
+of the step. Baseline, same recordings: the motion the localiser's /nav/pose gives between the same
+frames (what the VO component's prior is made from); ratio = VO error / that error (median).
 """
 
 from __future__ import annotations
@@ -442,14 +449,77 @@ def run_drive(seed: int, frame_rate_hz: float, relief_scale: float, fused: bool)
     return figures
 
 
+STEP_BANDS_M = ((0.0, 0.05), (0.05, 0.35), (0.35, 0.75), (0.75, 1.5), (1.5, 3.0))
+
+
+def _pose_track(path: str, topic: str) -> tuple[Array, list[tuple[Array, Array]]]:
+    """Stamps and (world-from-body rotation, position) of a PoseInFrame topic in a recording."""
+    from components.frames import rotation_from_quaternion
+    from fsw.telemetry_file import TelemetryFile
+
+    stamps, poses = [], []
+    for _topic, _t, msg in TelemetryFile(path).iter_messages([topic]):
+        p, q = msg.pose.position, msg.pose.orientation  # type: ignore[attr-defined]
+        stamps.append(msg.timestamp.sec * 1_000_000_000 + msg.timestamp.nsec)  # type: ignore[attr-defined]
+        poses.append((rotation_from_quaternion((q.x, q.y, q.z, q.w)), np.array([p.x, p.y, p.z])))
+    return np.asarray(stamps), poses
+
+
+def _nearest(track: tuple[Array, list[tuple[Array, Array]]], stamp: int) -> tuple[Array, Array]:
+    stamps, poses = track
+    return poses[int(np.argmin(np.abs(stamps - stamp)))]
+
+
+def stack_convergence(run_dirs: list[str]) -> None:
+    """VO convergence by true step in recorded runs, beside the prediction from /nav/pose."""
+    from components.visual_odometry.component import predicted_camera_motion
+    from fsw.telemetry_file import TelemetryFile
+
+    rows: dict[tuple[float, float], list[tuple[bool, float, float]]] = {band: [] for band in STEP_BANDS_M}
+    mounting = VisualOdometryParams()
+    for run in run_dirs:
+        path = f"{run}/telemetry.mcap"
+        truth, nav = _pose_track(path, "/truth/pose"), _pose_track(path, "/nav/pose")
+        for _topic, _t, motion in TelemetryFile(path).iter_messages(["/vo/motion"]):
+            assert isinstance(motion, VisualMotion)
+            curr = motion.timestamp.sec * 1_000_000_000 + motion.timestamp.nsec
+            _, t_true = predicted_camera_motion(_nearest(truth, motion.prev_stamp_ns), _nearest(truth, curr), mounting)
+            _, t_nav = predicted_camera_motion(_nearest(nav, motion.prev_stamp_ns), _nearest(nav, curr), mounting)
+            step = float(np.linalg.norm(t_true))
+            vo_error = float(np.linalg.norm(np.asarray(motion.t) - t_true)) if motion.ok else math.inf
+            nav_error = float(np.linalg.norm(t_nav - t_true))
+            converged = motion.ok and vo_error < 0.02 + 0.03 * step
+            for band in STEP_BANDS_M:
+                if band[0] <= step < band[1]:
+                    rows[band].append((converged, vo_error, nav_error))
+    print(f"VO in the running stack ({', '.join(run_dirs)}): converged = ok and |t - t_true| < 2 cm + 3 % of the step")
+    for (low, high), items in rows.items():
+        if not items:
+            continue
+        good = sum(1 for c, _, _ in items if c)
+        vo_errors = [e for _, e, _ in items if math.isfinite(e)]
+        vo_median = statistics.median(vo_errors) if vo_errors else math.nan
+        nav_median = statistics.median(n for _, _, n in items)
+        ratio = vo_median / nav_median if nav_median > 0 else math.nan
+        share = 100 * good / len(items)
+        print(f"  true step {low:4.2f}-{high:4.2f} m: {len(items):4d} updates, converged {share:6.2f} %"
+              f"  VO error median {100 * vo_median:5.2f} cm  /nav/pose prediction {100 * nav_median:5.2f} cm"
+              f"  ratio {ratio:5.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", nargs="+", metavar="DIR",
+                        help="only measure VO in these recorded runs (fsw run output folders)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[5, 11, 23], help="terrain seeds, one drive each")
     parser.add_argument("--frame-rate", type=float, default=1.0, help="NavCam pairs per second (0.25 m/s drive)")
     parser.add_argument("--relief-scale", type=float, default=1.0,
                         help="scales the terrain relief and ridges of the default scenario (1 = as shipped)")
     parser.add_argument("--no-fused", action="store_true", help="skip the fused (EKF) traverses")
     args = parser.parse_args()
+    if args.runs:
+        stack_convergence(args.runs)
+        return
     warmup()
     print(f"terrain: default scenario style, relief x {args.relief_scale:g}; {args.frame_rate:g} pairs/s")
     results = [run_drive(seed, args.frame_rate, args.relief_scale, not args.no_fused) for seed in args.seeds]

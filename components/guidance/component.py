@@ -16,6 +16,10 @@ is far off the heading; stop), by the operation mode of `/fsw/mode`:
 - long_range_traverse: grid A* over the safeguard's navigation map to the next waypoint (coarse route)
   or the goal, replanned every `replan_period_s`, then followed as above.
 
+With `step_length_m` > 0 any mode drives in the long range traverse's stop-and-go cadence
+(components.guidance.cadence): a step of that length, `observe_s` standing still ("observing": the
+frames of the observation are taken at rest), the next step. Off by default.
+
 A stop requested by FDIR (`/fdir/response`) is obeyed in the same step and held until FDIR clears it.
 Every mode stops at the goal (within its tolerance). Locomotion monitoring telemetry: `cross_track_m`
 (from the reference path), `heading_error_deg`, `tilt_deg` (max |roll|, |pitch|), `distance_to_goal_m`,
@@ -34,6 +38,7 @@ import numpy as np
 
 from components.frames import wrap_angle
 from components.guidance.arcs import free_length_at, select_arc
+from components.guidance.cadence import StopAndGo
 from components.guidance.geometry import RoverPose
 from components.guidance.path import Path, PurePursuit, PursuitCommand, PursuitSettings, heading_error
 from components.guidance.planner import GridFrame, PlannerSettings, cost_grid, plan_path
@@ -113,6 +118,15 @@ class GuidanceParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     planner_unknown_cost: Annotated[float, msgspec.Meta(ge=1.0, le=10.0)] = 1.5
     map_timeout_s: Positive = 5.0
     path_rate_hz: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 1.0
+    step_length_m: Annotated[float, msgspec.Meta(ge=0.0, le=50.0)] = 0.0
+    """Stop-and-go cadence (components.guidance.cadence): drive this far, stop for `observe_s`, go on.
+    0 (the default): drive continuously."""
+    observe_s: Annotated[float, msgspec.Meta(ge=0.0, le=600.0)] = 3.0
+    """Time standing still at each stop of the cadence: settling plus the frames taken at rest (at
+    least one NavCam period more than the settling)."""
+    step_turn_deg: Annotated[float, msgspec.Meta(gt=0.0, le=180.0)] = 15.0
+    """A cadence step also ends after this much heading change (point turns drive no distance): the
+    frames of one step must overlap (MER ran VO at least every 18 deg)."""
 
     def __post_init__(self) -> None:
         if self.turn_exit_deg > self.turn_enter_deg:
@@ -215,6 +229,7 @@ class Guidance(Component):
         self.command_id = 0
         self.last_mode_cmd = ""
         self.next_path_t = 0.0
+        self.cadence = StopAndGo(p.step_length_m, p.observe_s, p.step_turn_deg)
 
     @property
     def p(self) -> GuidanceParams:
@@ -227,6 +242,8 @@ class Guidance(Component):
         goal, target) restarts the path as a new designation does."""
         p = self.p
         self.settings = _pursuit_settings(p)
+        self.cadence.step_length_m, self.cadence.observe_s = p.step_length_m, p.observe_s
+        self.cadence.step_turn_deg = p.step_turn_deg
         if self.pursuit is not None:
             self.pursuit.settings = self.settings
         planner = _planner_settings(p)
@@ -293,6 +310,11 @@ class Guidance(Component):
             self._emit(ctx, "stop")
             return
         if self._arrived(ctx, pose, track):
+            self._emit(ctx, "stop")
+            return
+        if self.cadence.hold(ctx.t, pose.x, pose.y, pose.yaw):
+            self._set_status(ctx, "observing", f"stop-and-go: step {self.cadence.steps_done} driven "
+                             f"({p.step_length_m:g} m or {p.step_turn_deg:g} deg), {p.observe_s:g} s still")
             self._emit(ctx, "stop")
             return
         self._drive(ctx, pose, order, track)

@@ -13,6 +13,14 @@ frame whose partner has not come within `pair_timeout_s`, or whose partner side 
 newer frame, is used alone. The reference always moves to the newest frame, also after a failed update,
 as the localisation filter re-clones its pose at every camera frame.
 
+Large steps (the seed's long range traverse: 0.5 m and 1-2 m between frames): the poses on `/nav/state`
+at the two frame stamps (the localiser's estimate, carried between frames by wheel odometry and the IMU,
+plus whatever correction the filter applied in between, a few cm) give the predicted camera motion.
+When it predicts a step of at least `prior_min_step_m`, stereo VO gets it as `prior`: the tracks start
+where it puts them and the per-frame plausibility limits scale with it (2x the predicted step, at least
+MER's 0.75 m / 18 deg). Shorter steps run as without a prediction. With `rest_frames_only`, only frames
+taken at rest (by `/nav/state`'s speed and turn rate) are used: VO measures stop to stop.
+
 Monocular VO needs the camera attitude relative to the ground plane. It comes from the rover attitude on
 `/nav/state` (interpolated to the frame stamps) and the NavCam mounting (params; the defaults are the
 simulator's NavCam preset: rig centre 2.0 m above the ground on the body z axis, 0.15 m baseline,
@@ -54,7 +62,7 @@ SIDES = ("left", "right")
 
 _NS = 1_000_000_000
 _BLANK_RANGE_DN = 8
-_ATTITUDE_HISTORY = 512
+_ATTITUDE_HISTORY = 2048
 
 
 class VisualOdometryParams(Params, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -76,6 +84,17 @@ class VisualOdometryParams(Params, frozen=True, kw_only=True, forbid_unknown_fie
     attitude_max_age_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.25
     """How far from the nearest /nav/state sample a frame stamp may be for monocular VO."""
     success_window: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 100
+    prior_min_step_m: Annotated[float, msgspec.Meta(ge=0.0, le=100.0)] = 0.3
+    """Stereo VO is given the motion predicted by /nav/state (the localiser's wheel-odometry and IMU
+    propagation between the two frames) when that predicts a step at least this long: it seeds the
+    tracks and scales the per-frame limits (VOParams.prior_step_factor). Shorter steps, SIL's 0.15-0.2 m
+    at 1 Hz, need no guess and run exactly as without it. 0: always when /nav/state covers the frames."""
+    rest_frames_only: bool = False
+    """Only frames taken at rest become VO frames (the long range traverse's stop, observe, proceed):
+    frames while the rover moves or turns are skipped, the reference stays at the last frame at rest.
+    A frame whose motion /nav/state does not give is used."""
+    rest_speed_m_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.01
+    rest_turn_rate_deg_s: Annotated[float, msgspec.Meta(gt=0.0, le=90.0)] = 0.5
     vo: dict[str, bool | int | float] = {}
 
     def __post_init__(self) -> None:
@@ -144,39 +163,94 @@ def mono_geometry(
     )
 
 
+@dataclass(frozen=True)
+class NavSample:
+    """One /nav/state sample: unit quaternion (x y z w), position and velocity in the world frame."""
+
+    quaternion: Array
+    position: Array
+    velocity: Array
+
+
 class AttitudeHistory:
-    """Recent rover attitudes (stamp, quaternion x y z w), looked up at frame stamps by interpolation."""
+    """Recent rover states from /nav/state (attitude, position, velocity), looked up at frame stamps by
+    interpolation. Long enough for the stop-and-go cadence's frames, about 10 s apart (40 s at 50 Hz)."""
 
     def __init__(self, size: int = _ATTITUDE_HISTORY) -> None:
-        self.samples: deque[tuple[int, Array]] = deque(maxlen=size)
+        self.samples: deque[tuple[int, NavSample]] = deque(maxlen=size)
 
-    def add(self, stamp_ns: int, quaternion: tuple[float, float, float, float]) -> None:
+    def add(self, stamp_ns: int, quaternion: tuple[float, float, float, float],
+            position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+            velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         q = np.asarray(quaternion, dtype=np.float64)
+        p, v = np.asarray(position, dtype=np.float64), np.asarray(velocity, dtype=np.float64)
         if q.shape != (4,) or not np.all(np.isfinite(q)) or not np.linalg.norm(q) > 1e-9:
+            return
+        if p.shape != (3,) or v.shape != (3,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
             return
         if self.samples and stamp_ns <= self.samples[-1][0]:
             return
-        self.samples.append((stamp_ns, q / np.linalg.norm(q)))
+        self.samples.append((stamp_ns, NavSample(q / np.linalg.norm(q), p, v)))
 
-    def at(self, stamp_ns: int, max_age_ns: int) -> Array | None:
-        """World-from-body rotation at ``stamp_ns`` (normalised linear quaternion interpolation), or None
-        when no sample lies within ``max_age_ns`` of it."""
+    def _bracket(self, stamp_ns: int, max_age_ns: int) -> tuple[NavSample, NavSample, float, float] | None:
+        """The samples either side of ``stamp_ns``, the weight of the later one and their spacing (s);
+        None when no sample lies within ``max_age_ns``. Outside the history both are the end sample."""
         if not self.samples:
             return None
         stamps = [s for s, _ in self.samples]
         i = int(np.searchsorted(stamps, stamp_ns))
         if i == 0 or i == len(stamps):
-            stamp, q = self.samples[0 if i == 0 else -1]
+            stamp, sample = self.samples[0 if i == 0 else -1]
             if abs(stamp_ns - stamp) > max_age_ns:
                 return None
-            return rotation_from_quaternion(_quadruple(q))
-        (s0, q0), (s1, q1) = self.samples[i - 1], self.samples[i]
+            return sample, sample, 0.0, 0.0
+        (s0, a), (s1, b) = self.samples[i - 1], self.samples[i]
         if min(stamp_ns - s0, s1 - stamp_ns) > max_age_ns:
             return None
-        if q0 @ q1 < 0.0:
-            q1 = -q1
-        w = (stamp_ns - s0) / (s1 - s0)
-        return rotation_from_quaternion(_quadruple((1.0 - w) * q0 + w * q1))
+        return a, b, (stamp_ns - s0) / (s1 - s0), (s1 - s0) / _NS
+
+    def at(self, stamp_ns: int, max_age_ns: int) -> Array | None:
+        """World-from-body rotation at ``stamp_ns`` (normalised linear quaternion interpolation), or None
+        when no sample lies within ``max_age_ns`` of it."""
+        found = self._bracket(stamp_ns, max_age_ns)
+        if found is None:
+            return None
+        a, b, w, _ = found
+        q1 = -b.quaternion if a.quaternion @ b.quaternion < 0.0 else b.quaternion
+        return rotation_from_quaternion(_quadruple((1.0 - w) * a.quaternion + w * q1))
+
+    def pose_at(self, stamp_ns: int, max_age_ns: int) -> tuple[Array, Array] | None:
+        """World-from-body rotation and body position at ``stamp_ns`` (interpolated), or None."""
+        found = self._bracket(stamp_ns, max_age_ns)
+        R = self.at(stamp_ns, max_age_ns)
+        if found is None or R is None:
+            return None
+        a, b, w, _ = found
+        return R, (1.0 - w) * a.position + w * b.position
+
+    def motion_at(self, stamp_ns: int, max_age_ns: int) -> tuple[float, float] | None:
+        """Speed (m/s, interpolated) and turn rate (rad/s, between the bracketing samples) at ``stamp_ns``,
+        or None when the history does not cover it with two samples."""
+        found = self._bracket(stamp_ns, max_age_ns)
+        if found is None or found[3] <= 0.0:
+            return None
+        a, b, w, spacing_s = found
+        speed = float(np.linalg.norm((1.0 - w) * a.velocity + w * b.velocity))
+        turn = rotation_from_quaternion(_quadruple(a.quaternion)).T @ rotation_from_quaternion(_quadruple(b.quaternion))
+        angle = math.acos(max(-1.0, min(1.0, 0.5 * (float(np.trace(turn)) - 1.0))))
+        return speed, angle / spacing_s
+
+
+def predicted_camera_motion(prev_body: tuple[Array, Array], curr_body: tuple[Array, Array],
+                            params: VisualOdometryParams, side: str = "left") -> tuple[Array, Array]:
+    """Camera motion ``(R, t)`` with ``X_prev = R @ X_curr + t`` from two body poses (world-from-body
+    rotation, position) and the NavCam mounting: the prediction stereo VO starts from."""
+    R_bc = body_from_camera(math.radians(params.pitch_down_deg))
+    offset = camera_position_body(params, side)
+    (R_prev, p_prev), (R_curr, p_curr) = prev_body, curr_body
+    R_wc_prev, R_wc_curr = R_prev @ R_bc, R_curr @ R_bc
+    c_prev, c_curr = p_prev + R_prev @ offset, p_curr + R_curr @ offset
+    return R_wc_prev.T @ R_wc_curr, R_wc_prev.T @ (c_curr - c_prev)
 
 
 # -- frames ------------------------------------------------------------------------------------------
@@ -291,6 +365,8 @@ class VisualOdometry(Component):
     mode = Telemetry(str, doc="stereo or of_only")
     success_rate = Telemetry(float, doc="share of successful updates over the last success_window")
     reason = Telemetry(str, doc="why the last update failed ('' when ok)")
+    predicted_step_m = Telemetry(float, units="m", doc="camera step predicted by /nav/state and given to stereo "
+                                 "VO (sent only for updates that were given one)")
 
     def __init__(self, name: str, params: Params) -> None:
         super().__init__(name, params)
@@ -303,6 +379,7 @@ class VisualOdometry(Component):
         self.last_images: dict[str, NDArray[np.uint8]] = {}
         self.outcomes: deque[bool] = deque(maxlen=params.success_window)
         self.current_mode = ""
+        self.predicted_step = math.nan
 
     def on_params_changed(self, ctx: StepContext) -> None:
         """The VO tuning and the success window follow the parameters (the newest outcomes are kept)."""
@@ -322,7 +399,7 @@ class VisualOdometry(Component):
                 except ValueError as exc:
                     ctx.event(Severity.WARNING_LO, "vo_bad_calibration", str(exc), side=side)
         for state in ctx.new(self.nav_state):
-            self.attitudes.add(stamp_ns(state), state.orientation)
+            self.attitudes.add(stamp_ns(state), state.orientation, state.position, state.velocity)
         for side, image_port in (("left", self.left), ("right", self.right)):
             for image in ctx.new(image_port):
                 self.pairer.add(side, image)
@@ -372,6 +449,8 @@ class VisualOdometry(Component):
             return
         if reference is not None and frame.stamp_ns - reference.stamp_ns < round(p.min_interval_s * _NS):
             return
+        if p.rest_frames_only and not self._at_rest(p, frame.stamp_ns):
+            return
         images = self._usable(ctx, frame)
         cameras = {side: frame.images[side].camera or f"navcam_{side}" for side in images}
         current = Reference(frame.stamp_ns, images, cameras)
@@ -395,6 +474,25 @@ class VisualOdometry(Component):
             result = self._run(p, mode, side, reference, current)
         self._publish(ctx, mode, cameras.get(side, f"navcam_{side}"), reference.stamp_ns, frame.stamp_ns, result)
 
+    def _at_rest(self, p: VisualOdometryParams, stamp: int) -> bool:
+        """Was the rover still (speed and turn rate below the rest limits) when the frame was taken?
+        True when /nav/state does not tell."""
+        motion = self.attitudes.motion_at(stamp, round(p.attitude_max_age_s * _NS))
+        if motion is None:
+            return True
+        speed, turn_rate = motion
+        return speed < p.rest_speed_m_s and turn_rate < math.radians(p.rest_turn_rate_deg_s)
+
+    def _prior(self, p: VisualOdometryParams, prev_ns: int, curr_ns: int) -> tuple[Array, Array] | None:
+        """The camera motion /nav/state predicts between the frames, if it covers both and predicts a
+        step of at least ``prior_min_step_m``; else None (VO runs without a prediction)."""
+        max_age = round(p.attitude_max_age_s * _NS)
+        prev_body, curr_body = self.attitudes.pose_at(prev_ns, max_age), self.attitudes.pose_at(curr_ns, max_age)
+        if prev_body is None or curr_body is None:
+            return None
+        prior = predicted_camera_motion(prev_body, curr_body, p)
+        return prior if float(np.linalg.norm(prior[1])) >= p.prior_min_step_m else None
+
     def _announce_mode(self, ctx: StepContext, mode: str, cause: str) -> None:
         if mode != self.current_mode:
             ctx.event(Severity.ACTIVITY_HI, "vo_mode", f"VO mode {self.current_mode or 'start'} -> {mode}: {cause}",
@@ -403,6 +501,7 @@ class VisualOdometry(Component):
 
     def _run(self, p: VisualOdometryParams, mode: str, side: str, prev: Reference, curr: Reference) -> VOResult:
         """One VO update; ordinary bad data becomes a failed result with its reason, never an exception."""
+        self.predicted_step = math.nan
         camera = self.calibration.get(side)
         if camera is None:
             return VOResult.failure(f"no calibration received for the {side} NavCam")
@@ -413,10 +512,12 @@ class VisualOdometry(Component):
         try:
             if mode == MODE_STEREO:
                 baseline = self.calibration["right"].baseline_m if "right" in self.calibration else None
+                prior = self._prior(p, prev.stamp_ns, curr.stamp_ns)
+                self.predicted_step = math.nan if prior is None else float(np.linalg.norm(prior[1]))
                 return stereo_vo(
                     prev.images["left"], prev.images["right"], curr.images["left"], curr.images["right"],
                     fx=camera.fx, fy=camera.fy, cx=camera.cx, cy=camera.cy,
-                    baseline=baseline or p.baseline_m, params=self.vo,
+                    baseline=baseline or p.baseline_m, params=self.vo, prior=prior,
                 )
             max_age = round(p.attitude_max_age_s * _NS)
             R_prev, R_curr = self.attitudes.at(prev.stamp_ns, max_age), self.attitudes.at(curr.stamp_ns, max_age)
@@ -452,6 +553,8 @@ class VisualOdometry(Component):
         ctx.tlm(self.mode, mode)
         ctx.tlm(self.success_rate, sum(self.outcomes) / len(self.outcomes))
         ctx.tlm(self.reason, result.reason)
+        if math.isfinite(self.predicted_step):
+            ctx.tlm(self.predicted_step_m, self.predicted_step)
 
 
 def _quadruple(values: Array) -> tuple[float, float, float, float]:
@@ -473,5 +576,6 @@ __all__ = [
     "VisualOdometryParams",
     "body_from_camera",
     "mono_geometry",
+    "predicted_camera_motion",
     "rotation_from_quaternion",
 ]

@@ -50,6 +50,10 @@ class VOParams:
     max_rms_px: float = 1.0
     max_translation_m: float = 0.75
     max_rotation_deg: float = 18.0
+    prior_step_factor: float = 2.0
+    """With a predicted motion, the per-frame limits grow to this multiple of the predicted step (and
+    turn) when that is larger than ``max_translation_m`` (``max_rotation_deg``): a 1 m step may measure
+    up to 2 m, and a rover stuck in sand (measured 0 m) always passes."""
     check_3d3d: bool = True
     max_disparity_error_px: float = 1.0
     # Monocular ground-plane fallback (see components.visual_odometry.mono). The relief, slope and
@@ -92,6 +96,7 @@ class VOParams:
             "max_rms_px",
             "max_translation_m",
             "max_rotation_deg",
+            "prior_step_factor",
             "mono_max_range_heights",
             "mono_attitude_sigma_rad",
             "mono_vertical_sigma_m",

@@ -11,8 +11,8 @@ One update (prev pair -> curr pair, rectified, right camera at +baseline along t
 
 Large steps (the seed's long range traverse: 0.5 m and 1-2 m between frames): with ``prior``, the
 motion predicted by wheel odometry and IMU (as MER's VO uses it), step 2 starts each track where the
-prediction projects its stereo point, and "plausible motion" means within the per-frame limits of the
-prediction rather than of standing still.
+prediction projects its stereo point, and the per-frame limits of "plausible motion" scale with the
+predicted step (``prior_step_factor``) instead of staying at MER's fixed 0.75 m / 18 deg.
 """
 
 from __future__ import annotations
@@ -198,9 +198,9 @@ def stereo_vo(
     Images: 2-D, one shape, uint8 / uint16 / float in [0, 1]. Returns ok=False with a reason for
     ordinary bad data; raises ValueError naming the argument for bad arguments. ``prior``: the
     predicted motion ``(R, t)`` in the same convention (e.g. a ``Pose`` from wheel odometry); it seeds
-    the tracks and the plausibility check compares the result with it (``max_translation_m``,
-    ``max_rotation_deg`` of disagreement). None: as before, tracks start at the corners and the check
-    bounds the motion itself.
+    the tracks and scales the per-frame limits to the predicted step (:func:`prediction_check`).
+    None: as before, tracks start at the corners and the limits are ``max_translation_m`` and
+    ``max_rotation_deg``.
     """
     images = {
         "prev_left": image_as_gray_u8(prev_left, "prev_left"),
@@ -246,13 +246,23 @@ def predicted_view(points_prev: Array, prior: Pose, camera: Intrinsics, shape: t
 
 
 def prediction_check(pose: Pose, prior: Pose, params: VOParams) -> str:
-    """'' if the fitted motion agrees with the predicted one within the per-frame limits, else why not."""
-    translation = float(np.linalg.norm(pose.t - prior.t))
-    if translation > params.max_translation_m:
-        return f"implausible motion: {translation:.3f} m from the predicted translation > {params.max_translation_m} m"
-    rotation = float(np.degrees(rotation_angle(prior.R.T @ pose.R)))
-    if rotation > params.max_rotation_deg:
-        return f"implausible motion: {rotation:.2f} deg from the predicted rotation > {params.max_rotation_deg} deg"
+    """'' if the fitted motion is within the per-frame limits scaled to the predicted step, else why not.
+
+    Limits: translation ``max(max_translation_m, prior_step_factor * |t_predicted|)``, rotation
+    ``max(max_rotation_deg, prior_step_factor * angle(R_predicted))``. The bound is on the measured motion,
+    not on its disagreement with the prediction: wheel slip (up to a stuck rover) is what VO must
+    measure, and the localisation filter's gate judges the agreement with its own covariance.
+    """
+    limit_m = max(params.max_translation_m, params.prior_step_factor * float(np.linalg.norm(prior.t)))
+    translation = float(np.linalg.norm(pose.t))
+    if translation > limit_m:
+        return (f"implausible motion: translation {translation:.3f} m > {limit_m:.3f} m "
+                f"(the predicted step x {params.prior_step_factor:g}, at least {params.max_translation_m} m)")
+    limit_deg = max(params.max_rotation_deg, params.prior_step_factor * float(np.degrees(rotation_angle(prior.R))))
+    rotation = float(np.degrees(rotation_angle(pose.R)))
+    if rotation > limit_deg:
+        return (f"implausible motion: rotation {rotation:.2f} deg > {limit_deg:.2f} deg "
+                f"(the predicted turn x {params.prior_step_factor:g}, at least {params.max_rotation_deg} deg)")
     return ""
 
 

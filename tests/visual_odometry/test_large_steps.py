@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from components.visual_odometry import Pose, VOParams, so3_exp, stereo_vo
+from components.visual_odometry.stereo import prediction_check
 from hil_sim.camera import navcam_rig, rotation_world_from_body
 from hil_sim.render import sun_direction
 from hil_sim.scenario import load
@@ -109,13 +110,50 @@ def test_prior_changes_nothing_at_small_steps_but_the_start_of_the_tracks():
     assert np.linalg.norm(guided.t - step.truth.t) < 0.005
 
 
-def test_a_prediction_far_from_the_measured_motion_is_refused():
+def test_a_wrong_prediction_still_gives_the_measured_motion():
+    """VO measures what happened, not what was predicted (wheel slip): a prediction 0.9 m off along the
+    optical axis is within the scaled limit, and the fit finds the true 0.5 m step."""
     step = steps(0.5, 5)[0]
     wrong = Pose(step.truth.R, step.truth.t + np.array([0.0, 0.0, 0.9]))
     result = stereo_vo(*step.images, **_calibration(), prior=wrong,
                        params=VOParams(lk_pyramid_levels=4))  # tracks found without the guess's help
+    assert result.ok
+    assert np.linalg.norm(result.t - step.truth.t) < 0.02 + 0.03 * 0.5
+
+
+def test_a_motion_beyond_the_scaled_limit_is_refused():
+    """A 1 m step measured where 0.1 m was predicted: beyond max(0.75 m, 2 x 0.1 m)."""
+    step = steps(1.0, 5)[0]
+    short = Pose(step.truth.R, 0.1 * step.truth.t)
+    result = stereo_vo(*step.images, **_calibration(), prior=short, params=VOParams(lk_pyramid_levels=4))
     assert not result.ok
-    assert "from the predicted translation" in result.reason
+    assert "implausible motion: translation" in result.reason and "predicted step x 2" in result.reason
+
+
+@pytest.mark.parametrize(("predicted_m", "measured_m", "plausible"), [
+    (0.2, 0.7, True),     # small steps: MER's 0.75 m limit as without a prediction
+    (0.2, 0.8, False),
+    (1.0, 1.9, True),     # large steps: twice the predicted step
+    (1.0, 2.1, False),
+    (1.0, 0.0, True),     # a stuck rover (100 % slip) is what VO is for
+    (2.0, 3.9, True),
+])
+def test_prediction_check_scales_the_translation_limit(predicted_m, measured_m, plausible):
+    axis = np.array([0.0, -0.42, 0.91]) / np.linalg.norm([0.0, -0.42, 0.91])
+    reason = prediction_check(Pose(np.eye(3), measured_m * axis), Pose(np.eye(3), predicted_m * axis), VOParams())
+    assert (reason == "") is plausible
+    if not plausible:
+        assert reason.startswith("implausible motion: translation")
+
+
+def test_prediction_check_scales_the_rotation_limit():
+    predicted = Pose(so3_exp(np.radians([0.0, 12.0, 0.0])), np.zeros(3))
+    assert prediction_check(Pose(so3_exp(np.radians([0.0, 23.0, 0.0])), np.zeros(3)), predicted, VOParams()) == ""
+    refused = prediction_check(Pose(so3_exp(np.radians([0.0, 25.0, 0.0])), np.zeros(3)), predicted, VOParams())
+    assert refused.startswith("implausible motion: rotation")
+    small = Pose(np.eye(3), np.zeros(3))
+    assert prediction_check(Pose(so3_exp(np.radians([0.0, 17.0, 0.0])), np.zeros(3)), small, VOParams()) == ""
+    assert prediction_check(Pose(so3_exp(np.radians([0.0, 19.0, 0.0])), np.zeros(3)), small, VOParams()) != ""
 
 
 @pytest.mark.parametrize(("prior", "message"), [
