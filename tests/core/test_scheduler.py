@@ -90,8 +90,8 @@ def test_exception_is_isolated_and_component_restarted_up_to_limit():
     sched.add(Recorder("other", NoParams()), group="r10")
     made: list[Exploding] = []
 
-    def factory(params: NoParams = NoParams()) -> Exploding:
-        made.append(Exploding("bad", params))
+    def factory(params: NoParams | None = None) -> Exploding:
+        made.append(Exploding("bad", params or NoParams()))
         return made[-1]
 
     sched.add(factory(), group="r10", restart=RestartPolicy("on_failure", max_restarts=2, delay_s=0.5),
