@@ -65,6 +65,7 @@ from bus import BACKENDS
 from fsw import registry
 from fsw.component import Component
 from fsw.context import EVENTS_TOPIC
+from fsw.epoch import epoch_from_setting
 from fsw.messages import Message
 from fsw.msgs.core import Command, CommandResponse, Event, GroupTiming, HealthReport, TelemetryFrame
 from fsw.msgs.mission import StopCommanded
@@ -163,6 +164,9 @@ class RecorderEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     chunk_size: PositiveInt = 1 << 20
     flush_interval_s: Positive = 1.0
     exclude: list[str] = []
+    epoch: str = ""
+    """Where recorded times start: "" 2030-01-01T00:00:00Z for a simulated run and the wall-clock start
+    for a real-time one, "wall" the wall-clock start, or an ISO 8601 UTC time (summary.json keeps run time)."""
 
 
 class SecurityEntry(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -585,6 +589,10 @@ def _validate_settings(spec: DeploymentFile, source: str) -> None:
             re.compile(pattern)
         except re.error as exc:
             raise DeploymentError(f"{source}: recorder.exclude[{i}]: bad pattern {pattern!r}: {exc}") from exc
+    try:
+        epoch_from_setting(recorder.epoch, realtime=False, wall_start_ns=0)
+    except ValueError as exc:
+        raise DeploymentError(f"{source}: recorder.epoch: {exc}") from None
 
 
 def _validate_security(spec: DeploymentFile, source: str) -> None:

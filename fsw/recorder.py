@@ -67,8 +67,6 @@ from fsw.messages import Message, encode_json, json_schema, type_name
 from fsw.msgs.sensors import Image
 from fsw.provenance import package_version, source_commit
 
-MISSION_EPOCH_NS = 1_893_456_000 * 1_000_000_000
-"""Mission epoch of simulated runs: 2030-01-01T00:00:00Z in nanoseconds since the Unix epoch."""
 RUN_METADATA = "run"
 """Name of the metadata record: the caller's run metadata plus version, commit, seeds and epoch."""
 DEPLOYMENT_ATTACHMENT = "deployment.toml"
@@ -93,17 +91,6 @@ def _encode_image(msg: Image) -> bytes:
 RAW_IMAGE_SCHEMA = build_file_descriptor_set(RawImageProto).SerializeToString()
 """foxglove.RawImage's protobuf schema, from the light foxglove-schemas-protobuf package (the SDK, with
 its WebSocket server, is needed only for `fsw run --foxglove`)."""
-
-
-def mission_epoch_ns(realtime: bool, wall_start_ns: int | None = None) -> int:
-    """The epoch a run's recorded times start at: `MISSION_EPOCH_NS` for a simulated run (deterministic,
-    so records of the same run are identical), the wall-clock start (`time.time_ns()` taken by the caller
-    when the run starts) for a real-time run, so the recording says when it happened."""
-    if not realtime:
-        return MISSION_EPOCH_NS
-    if wall_start_ns is None or wall_start_ns < 0:
-        raise ValueError(f"a real-time run's epoch is its wall-clock start in ns >= 0, got {wall_start_ns!r}")
-    return wall_start_ns
 
 
 def epoch_text(epoch_ns: int) -> str:

@@ -26,7 +26,8 @@ from typing import Any
 from bus import Bus, create_bus
 from fsw.clock import Clock, RealTimeClock, SimClock
 from fsw.deployment import Deployment
-from fsw.recorder import McapRecorder, mission_epoch_ns, run_files
+from fsw.epoch import epoch_from_setting
+from fsw.recorder import McapRecorder, run_files
 from fsw.scheduler import Scheduler
 from fsw.security import CommandAuthenticator
 from fsw.summary import MissionProbe
@@ -195,7 +196,8 @@ class System:
                                                    "overrides": json.dumps(deployment.overrides),
                                                    "realtime": str(realtime).lower(), **(run_metadata or {})},
                                          attachments=run_files(deployment),
-                                         epoch_ns=mission_epoch_ns(realtime, time.time_ns()))
+                                         epoch_ns=epoch_from_setting(r.epoch, realtime=realtime,
+                                                                     wall_start_ns=time.time_ns()))
             self.bus.tap(self.recorder.record)
         chosen = set(components) if components is not None else None
         for plan in deployment.plans:

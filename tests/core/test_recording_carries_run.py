@@ -18,19 +18,18 @@ from mcap.summary import Summary
 import fsw.runtime
 from fsw import deployment
 from fsw.cli import DEPLOYMENTS_DIR, main
+from fsw.epoch import MISSION_EPOCH_NS, epoch_from_setting, mission_epoch_ns
 from fsw.messages import Header, with_header
 from fsw.msgs.core import ClockTick
 from fsw.msgs.foxglove import PoseInFrame
 from fsw.provenance import package_version, source_commit
 from fsw.recorder import (
     DBC_MEDIA_TYPE,
-    MISSION_EPOCH_NS,
     TOML_MEDIA_TYPE,
     McapRecorder,
     RunFile,
     epoch_text,
     merged_deployment,
-    mission_epoch_ns,
     run_files,
 )
 from fsw.replay import Replayer
@@ -205,3 +204,21 @@ def test_damage_in_an_epoch_recording_is_reported_in_file_time_and_the_rest_read
     assert (d.start_ns, d.end_ns) == (middle.message_start_time, middle.message_end_time)
     lost = [i * 10_000_000 for i in range(20) if d.covers(MISSION_EPOCH_NS + i * 10_000_000)]
     assert lost and times == [i * 10_000_000 for i in range(20) if i * 10_000_000 not in lost]
+
+
+def test_a_deployment_names_its_epoch_and_a_bad_one_is_refused_naming_the_key(tmp_path):
+    assert epoch_from_setting("2031-06-01T12:00:00Z", realtime=False, wall_start_ns=0) == 1_938_081_600 * 10**9
+    assert epoch_from_setting("", realtime=False, wall_start_ns=7) == MISSION_EPOCH_NS
+    assert epoch_from_setting("wall", realtime=False, wall_start_ns=7) == 7
+    for bad in ("yesterday", "2031-06-01T12:00:00", "2031-06-01T12:00:00+02:00", "1960-01-01T00:00:00Z"):
+        with pytest.raises(ValueError):
+            epoch_from_setting(bad, realtime=False, wall_start_ns=0)
+    toy = (DEPLOYMENTS_DIR / "toy.toml").read_text()
+    bad_file = tmp_path / "bad.toml"
+    bad_file.write_text(toy + '\n[recorder]\nepoch = "noon"\n')
+    assert main(["check", str(bad_file)]) == 2
+    good = tmp_path / "good.toml"
+    good.write_text(toy + '\n[recorder]\nepoch = "2031-06-01T12:00:00Z"\n')
+    assert main(["run", "--deployment", str(good), "--duration", "1", "--out", str(tmp_path / "run"),
+                 "--no-progress"]) == 0
+    assert summary_of(tmp_path / "run" / "telemetry.mcap").statistics.message_start_time >= 1_938_081_600 * 10**9  # type: ignore[union-attr]
