@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run test lint typecheck unit bench clean browser
+.PHONY: run test lint typecheck unit fuzz bench clean browser
 
 # The core install is what `fsw run` needs; `.[dev]` adds the report, live and cluster extras and the test
 # tools. constraints.txt pins every package to the versions CI tests.
@@ -30,6 +30,10 @@ typecheck: $(STAMP)
 
 unit: $(STAMP)
 	$(BIN)/pytest
+
+# The 2,000-example hypothesis suites of the codec, the MCAP reader and the loaders (about 70 s).
+fuzz: $(STAMP)
+	$(BIN)/pytest -m fuzz
 
 # Every benchmark runs, even after one fails; the failed ones are named at the end and make exits 1.
 bench: $(STAMP)

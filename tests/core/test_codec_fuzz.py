@@ -378,5 +378,6 @@ def test_codec_round_trips_and_refuses_bad_bytes_only_with_decode_errors():
 
 
 @pytest.mark.slow
+@pytest.mark.fuzz
 def test_codec_round_trips_and_refuses_bad_bytes_only_with_decode_errors_2000_examples():
     decode_contract(2000)()

@@ -120,6 +120,7 @@ def _deployment_case(data: st.DataObject) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.fuzz
 @settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_deployments_load_or_are_refused_with_a_deployment_error(data: st.DataObject) -> None:
@@ -149,6 +150,7 @@ def _scenario_case(data: st.DataObject) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.fuzz
 @settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_scenarios_load_or_are_refused_with_a_value_error(data: st.DataObject) -> None:

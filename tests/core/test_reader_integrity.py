@@ -317,6 +317,7 @@ def test_damaged_files_are_read_exactly_or_reported(recording, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.fuzz
 def test_damaged_files_are_read_exactly_or_reported_2000_examples(recording, tmp_path):
     outcomes: Counter[str] = Counter()
     settings(max_examples=2000, **FUZZ)(fuzz_reader(recording, tmp_path, outcomes))()
