@@ -73,6 +73,8 @@ def schema_problem(value: Any, schema: Any, root: dict[str, Any], where: str = "
     """The first way `value` breaks `schema` (a JSON-schema subset, see the module docstring), or None."""
     if depth > 64 or not isinstance(schema, dict):
         return None
+    if value is None and schema.get("nullable") is True:
+        return None
     ref = schema.get("$ref")
     if isinstance(ref, str):
         target = _resolve_ref(ref, root)

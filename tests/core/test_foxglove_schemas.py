@@ -320,3 +320,11 @@ def test_recorded_schemas_are_the_ones_the_types_give(channels: Channels) -> Non
     for topic, (schema, channel, _payloads) in channels.items():
         typ = message_type(channel.metadata["fsw_type"])
         assert schema.data == channel_layout(typ).schema_data, topic
+
+
+def test_the_shipped_outside_tool_check_passes_a_real_sil_recording(recording: Path) -> None:
+    """`fsw check FILE.mcap` on a good run says OK: a field the schema marks nullable may hold null (NaN and
+    None are written as null), as the viewers' parser allows; before this, it failed every SIL run."""
+    from fsw.mcap_check import check_file
+
+    assert check_file(recording) == 0
